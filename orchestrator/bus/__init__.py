@@ -1,0 +1,1 @@
+"""Everything that crosses Eclipse Zenoh: key expressions, messages, sessions."""

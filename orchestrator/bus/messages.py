@@ -1,0 +1,204 @@
+"""Every message that crosses the bus, as pydantic models.
+
+Whatever arrives is untrusted: `decode` validates it, and a malformed message becomes a
+`BadMessage` that the receiver logs and answers, never an exception that kills a callback.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from typing import Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+#: Generous upper bound on one message; an experiment bundle is a few kB.
+MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+
+Identifier = Field(pattern=r"^[A-Za-z0-9_.\-]{1,128}$")
+
+M = TypeVar("M", bound="Message")
+
+
+class BadMessage(ValueError):
+    """A message that failed validation; `str()` says why, in one line."""
+
+
+class Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    def encode(self) -> bytes:
+        return self.model_dump_json().encode()
+
+    @classmethod
+    def decode(cls: type[M], payload: bytes | bytearray | memoryview | None) -> M:
+        if payload is None:
+            raise BadMessage(f"{cls.__name__}: empty payload")
+        raw = bytes(payload)
+        if len(raw) > MAX_MESSAGE_BYTES:
+            raise BadMessage(f"{cls.__name__}: {len(raw)} bytes exceeds the {MAX_MESSAGE_BYTES}-byte limit")
+        try:
+            return cls.model_validate_json(raw)
+        except ValidationError as e:
+            first = e.errors()[0]
+            where = ".".join(str(p) for p in first["loc"]) or "(message)"
+            raise BadMessage(f"{cls.__name__}: {where}: {first['msg']} ({e.error_count()} error(s))") from None
+
+
+class WorkerInfo(Message):
+    worker_id: str = Identifier
+    host: str
+    pid: int
+    version: str
+    kinds: list[str]
+    code_versions: dict[str, str]
+    slots: int = Field(ge=1)
+    started: float
+
+
+class LeaseRequest(Message):
+    worker_id: str = Identifier
+    slot: int = Field(ge=0)
+    kinds: list[str]
+    code_versions: dict[str, str]
+
+
+class InputRef(Message):
+    stage: str
+    kind: str
+    fingerprint: str
+    location: str
+    metrics: dict[str, Any] = {}
+
+
+class ShardSpec(Message):
+    index: int = Field(ge=0)
+    count: int = Field(ge=1)
+    params: dict[str, Any] = {}
+
+
+class JobSpec(Message):
+    job_id: str = Identifier
+    attempt: int = Field(ge=1)
+    run_id: str = Identifier
+    stage: str = Identifier
+    kind: str
+    role: Literal["run", "merge"]
+    fingerprint: str
+    seed: int
+    config: dict[str, Any]
+    inputs: dict[str, list[InputRef]]
+    shard: ShardSpec | None = None
+    shard_locations: list[str] = []
+    output: str
+    artifact_root: str
+    replace: bool = False
+
+
+class LeaseReply(Message):
+    job: JobSpec | None = None
+    reason: str = ""
+
+
+class ResultReport(Message):
+    job_id: str = Identifier
+    attempt: int = Field(ge=1)
+    worker_id: str = Identifier
+    status: Literal["succeeded", "failed", "cancelled"]
+    metrics: dict[str, Any] = {}
+    error: str = ""
+    traceback: str = ""
+
+
+class Ack(Message):
+    ok: bool
+    message: str = ""
+
+
+class SubmitRequest(Message):
+    main: str
+    files: dict[str, str]
+    overrides: list[str] = []
+    sweeps: list[str] = []
+    only: list[str] = []
+    force: list[str] = []
+
+
+class SubmitReply(Message):
+    ok: bool
+    run_ids: list[str] = []
+    sweep_id: str | None = None
+    error: str = ""
+
+
+class StageStatus(Message):
+    name: str
+    kind: str
+    status: str
+    fingerprint: str
+    cached: bool
+    artifact: str | None = None
+    error: str = ""
+    jobs_total: int = 0
+    jobs_done: int = 0
+    metrics: dict[str, Any] = {}
+    duration_s: float | None = None
+
+
+class RunStatus(Message):
+    run_id: str
+    name: str
+    status: str
+    sweep_id: str | None = None
+    created: float
+    error: str = ""
+    stages: list[StageStatus] = []
+
+
+class RunList(Message):
+    runs: list[RunStatus]
+
+
+class RunEvent(Message):
+    run_id: str
+    ts: float = Field(default_factory=time.time)
+    type: Literal["run", "stage", "job"]
+    status: str
+    stage: str | None = None
+    message: str = ""
+    cached: bool = False
+
+
+class Progress(Message):
+    run_id: str
+    stage: str
+    shard: str
+    worker_id: str
+    done: float
+    total: float | None = None
+    unit: str = ""
+    metrics: dict[str, float] = {}
+    ts: float = Field(default_factory=time.time)
+
+
+class LogLine(Message):
+    run_id: str
+    stage: str
+    shard: str
+    worker_id: str
+    level: str = "info"
+    message: str
+    ts: float = Field(default_factory=time.time)
+
+
+def json_safe(value: Any) -> Any:
+    """Metrics must survive JSON; numpy scalars and the like are converted, the rest stringified."""
+    return json.loads(json.dumps(value, default=_coerce))
+
+
+def _coerce(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if hasattr(obj, "item"):
+        return obj.item()
+    return str(obj)

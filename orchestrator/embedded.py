@@ -1,0 +1,102 @@
+"""`mail-lfd run`: the orchestrator and K local worker processes in one command.
+
+The workers are real, separate processes on a private loopback bus (a random port), exactly as
+remote workers would be; only the bus endpoint and the artifact root are local.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from rich.console import Console
+
+from orchestrator.bus.session import free_tcp_endpoint
+from orchestrator.progress_view import ProgressView, summary_table
+from orchestrator.service import Orchestrator, OrchestratorSettings
+from workers.runtime import WorkerSettings, worker_main
+
+log = logging.getLogger("mail.embedded")
+
+
+def run_embedded(
+    resolved: list,
+    *,
+    artifacts: str,
+    workers: int | None = None,
+    only: Sequence[str] = (),
+    force: Sequence[str] = (),
+    prefix: str = "mail",
+    console: Console | None = None,
+) -> int:
+    """Run resolved experiments to the end; 0 only when every run succeeded."""
+    console = console or Console(stderr=True)
+    n_workers = workers or os.cpu_count() or 1
+    endpoint = free_tcp_endpoint()
+    settings = OrchestratorSettings(artifacts=artifacts, listen=[endpoint], prefix=prefix, recovery_grace_s=1.0)
+    ctx = mp.get_context("spawn")
+    stop = threading.Event()
+    interrupted = []
+
+    def on_signal(signum, _frame):
+        interrupted.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    procs: list[mp.Process] = []
+    try:
+        with Orchestrator(settings) as orch:
+            log_dir = Path(orch.store.local_root()) / "logs"
+            run_ids, _ = orch.scheduler.submit(resolved, only=list(only), force=list(force))
+            console.print(f"[bold]runs:[/bold] {', '.join(run_ids)}  ([dim]artifacts {orch.store.root}, "
+                          f"{n_workers} worker(s), logs {log_dir}[/dim])")
+            ws = WorkerSettings(connect=[endpoint], prefix=prefix, artifacts=artifacts)
+            for i in range(n_workers):
+                p = ctx.Process(target=worker_main, args=(ws.model_dump_json(), None, str(log_dir / f"worker-{i}.log")),
+                                name=f"mail-worker-{i}")
+                p.start()
+                procs.append(p)
+            with ProgressView(orch.session, run_ids, prefix=prefix, console=console):
+                while not stop.is_set():
+                    statuses = [orch.scheduler.run_status(r) for r in run_ids]
+                    if all(s is not None and s.status != "running" for s in statuses):
+                        break
+                    dead = [p for p in procs if not p.is_alive()]
+                    if len(dead) == len(procs):
+                        console.print("[red]every worker process exited; see the worker logs[/red]")
+                        break
+                    stop.wait(0.2)
+            if interrupted:
+                for r in run_ids:
+                    orch.scheduler.cancel(r)
+                console.print("[yellow]interrupted: runs cancelled[/yellow]")
+            statuses = [orch.scheduler.run_status(r) for r in run_ids]
+            _stop_workers(procs)
+            console.print(summary_table(statuses))
+            for st in statuses:
+                if st.error:
+                    console.print(f"[red]{st.run_id}: {st.error}[/red]")
+                console.print(f"report: {Path(orch.store.local_root()) / 'runs' / st.run_id / 'report.md'}")
+            return 0 if all(s.status == "succeeded" for s in statuses) else 1
+    finally:
+        _stop_workers(procs)
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _stop_workers(procs: list[mp.Process], timeout: float = 15.0) -> None:
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        p.join(max(0.1, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(5)

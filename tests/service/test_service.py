@@ -1,0 +1,245 @@
+"""The service for real: an orchestrator, spawned worker processes and a client on a loopback
+zenoh bus, SQLite state, and artifacts on disk."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sqlite3
+import textwrap
+
+import pytest
+
+from orchestrator.bus.messages import Ack, LeaseReply, Progress, SubmitReply
+from orchestrator.bus.session import open_session
+from orchestrator.client import Client
+
+from tests.service.harness import Bus, orchestrator_settings, spawn_orchestrator, stop_process, wait_for
+
+SQUARES_8 = sum(i * i for i in range(8))
+
+
+def write_experiment(tmp_path, body: str, name: str = "exp.yaml"):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(body))
+    return str(path)
+
+
+def two_stage(tmp_path, seconds_per_item: float = 0.0, items: int = 8, per_shard: int = 2) -> str:
+    return write_experiment(tmp_path, f"""
+        name: svc
+        stages:
+          count: {{kind: svctest_count, items: {items}, per_shard: {per_shard}, seconds_per_item: {seconds_per_item}}}
+          total: {{kind: svctest_total}}
+        """)
+
+
+def db_rows(artifacts, sql, params=()):
+    con = sqlite3.connect(artifacts / "state" / "orchestrator.sqlite")
+    try:
+        return con.execute(sql, params).fetchall()
+    finally:
+        con.close()
+
+
+def report(artifacts, run_id):
+    return json.loads((artifacts / "runs" / run_id / "report.json").read_text())
+
+
+def test_sharded_run_on_two_workers_completes_and_merges(tmp_path, orchestrator, bus):
+    bus.worker()
+    bus.worker()
+    reply = bus.client.submit(two_stage(tmp_path, seconds_per_item=0.1))
+    assert reply.ok, reply.error
+    (run_id,) = reply.run_ids
+    status = bus.client.wait([run_id], timeout_s=60)[run_id]
+    assert status.status == "succeeded"
+    rep = report(bus.artifacts, run_id)
+    assert rep["status"] == "succeeded"
+    assert rep["stages"]["count"]["metrics"] == {"n": 8, "sum": SQUARES_8}
+    assert rep["stages"]["total"]["metrics"]["total"] == SQUARES_8
+    assert all(not s["cached"] for s in rep["stages"].values())
+    # the four shards ran on both workers, each published atomically, then merged
+    workers = {w for (w,) in db_rows(bus.artifacts, "SELECT DISTINCT worker_id FROM attempts")}
+    assert len(workers) == 2
+    count_dir = bus.artifacts / rep["stages"]["count"]["artifact"]
+    assert json.loads((count_dir / "values.json").read_text()) == [i * i for i in range(8)]
+    assert (count_dir / "_COMPLETE.json").is_file()
+    assert (bus.artifacts / "runs" / run_id / "config.yaml").read_text().startswith("name: svc") or \
+        "svctest_count" in (bus.artifacts / "runs" / run_id / "config.yaml").read_text()
+    assert "| count | svctest_count | succeeded |" in (bus.artifacts / "runs" / run_id / "report.md").read_text()
+
+
+def test_second_run_is_cached_and_force_recomputes(tmp_path, orchestrator, bus):
+    bus.worker()
+    path = two_stage(tmp_path)
+    first = bus.client.submit(path).run_ids[0]
+    assert bus.client.wait([first], timeout_s=60)[first].status == "succeeded"
+    jobs_before = db_rows(bus.artifacts, "SELECT COUNT(*) FROM jobs")[0][0]
+
+    second = bus.client.submit(path).run_ids[0]
+    assert bus.client.wait([second], timeout_s=60)[second].status == "succeeded"
+    rep = report(bus.artifacts, second)
+    assert rep["stages"]["count"]["cached"] and rep["stages"]["total"]["cached"]
+    assert rep["stages"]["total"]["metrics"]["total"] == SQUARES_8
+    assert db_rows(bus.artifacts, "SELECT COUNT(*) FROM jobs")[0][0] == jobs_before
+
+    third = bus.client.submit(path, force=["total"]).run_ids[0]
+    assert bus.client.wait([third], timeout_s=60)[third].status == "succeeded"
+    rep = report(bus.artifacts, third)
+    assert rep["stages"]["count"]["cached"] and not rep["stages"]["total"]["cached"]
+    assert db_rows(bus.artifacts, "SELECT COUNT(*) FROM jobs")[0][0] == jobs_before + 1
+
+
+def test_sweep_shares_stages_with_the_same_fingerprint(tmp_path, orchestrator, bus):
+    bus.worker()
+    reply = bus.client.submit(two_stage(tmp_path, seconds_per_item=0.05), sweeps=["stages.total.scale=1,2,3"])
+    assert reply.ok and len(reply.run_ids) == 3 and reply.sweep_id
+    statuses = bus.client.wait(reply.run_ids, timeout_s=60)
+    assert all(s.status == "succeeded" for s in statuses.values())
+    totals = sorted(report(bus.artifacts, r)["stages"]["total"]["metrics"]["total"] for r in reply.run_ids)
+    assert totals == [SQUARES_8, 2 * SQUARES_8, 3 * SQUARES_8]
+    kinds = dict(db_rows(bus.artifacts, "SELECT kind, COUNT(*) FROM computations GROUP BY kind"))
+    assert kinds == {"svctest_count": 1, "svctest_total": 3}
+
+
+def test_worker_killed_mid_job_is_replaced_and_the_run_completes(tmp_path, orchestrator, bus):
+    first = bus.worker()
+    reply = bus.client.submit(two_stage(tmp_path, seconds_per_item=0.4, items=4, per_shard=4))
+    run_id = reply.run_ids[0]
+    seen: list[Progress] = []
+    sub = bus.session.declare_subscriber(f"mail/run/{run_id}/progress/**",
+                                         lambda s: seen.append(Progress.decode(s.payload.to_bytes())))
+    try:
+        wait_for(lambda: any(p.stage == "count" and p.done >= 1 for p in seen), 30, what="first progress")
+    finally:
+        sub.undeclare()
+    victim = {p.worker_id for p in seen}.pop()
+    assert str(first.pid) in victim
+    os.kill(first.pid, signal.SIGKILL)
+    bus.worker()
+    assert bus.client.wait([run_id], timeout_s=60)[run_id].status == "succeeded"
+    attempts = db_rows(bus.artifacts, "SELECT attempt, worker_id, status FROM attempts ORDER BY started")
+    assert attempts[0][1] == victim and attempts[0][2] == "lost"
+    assert any(a[0] == 2 and a[1] != victim and a[2] == "succeeded" for a in attempts)
+    assert report(bus.artifacts, run_id)["stages"]["total"]["metrics"]["total"] == sum(i * i for i in range(4))
+
+
+def test_failing_stage_fails_the_run_with_the_workers_message(tmp_path, orchestrator, bus):
+    bus.worker()
+    path = write_experiment(tmp_path, """
+        name: failing
+        stages:
+          boom: {kind: svctest_boom, message: "the sensor exploded"}
+        """)
+    run_id = bus.client.submit(path).run_ids[0]
+    status = bus.client.wait([run_id], timeout_s=30)[run_id]
+    assert status.status == "failed"
+    assert "the sensor exploded" in status.error and "ValueError" in status.error
+    rep = report(bus.artifacts, run_id)
+    assert rep["stages"]["boom"]["status"] == "failed"
+    assert "Traceback" in rep["stages"]["boom"]["error"]
+
+
+def test_cancel_stops_the_job_and_frees_the_worker(tmp_path, orchestrator, bus):
+    bus.worker()
+    waiting = write_experiment(tmp_path, """
+        name: waiting
+        stages:
+          wait: {kind: svctest_wait, max_seconds: 60}
+        """, "wait.yaml")
+    run_id = bus.client.submit(waiting).run_ids[0]
+    wait_for(lambda: any(a[0] == "running" for a in db_rows(bus.artifacts, "SELECT status FROM attempts")), 30,
+             what="the job to start")
+    ack = bus.client.cancel(run_id)
+    assert ack.ok
+    assert bus.client.status(run_id).status == "cancelled"
+    wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM attempts")[0][0] == "cancelled", 15,
+             what="the worker to report the cancellation")
+    assert not bus.client.cancel(run_id).ok  # already cancelled
+    other = bus.client.submit(two_stage(tmp_path)).run_ids[0]
+    assert bus.client.wait([other], timeout_s=30)[other].status == "succeeded"
+
+
+def test_malformed_messages_are_rejected_and_the_service_keeps_working(tmp_path, orchestrator, bus):
+    garbage = [b"", b"not json", b"{}", json.dumps({"worker_id": "../../etc", "slot": -1}).encode(), b"\xff" * 100]
+    for key in ("mail/orch/lease", "mail/orch/result/j-1", "mail/orch/submit"):
+        for payload in garbage:
+            replies = list(bus.session.get(key, payload=payload, timeout=5))
+            assert len(replies) == 1
+            assert replies[0].err is not None
+            assert "malformed" in Ack.decode(replies[0].err.payload.to_bytes()).message
+    bus.session.put("mail/run/x/progress/a/b", b"garbage")
+    bad_yaml = SubmitReply.decode(next(iter(bus.session.get(
+        "mail/orch/submit", timeout=5,
+        payload=json.dumps({"main": "e.yaml", "files": {"e.yaml": "name: x\nstages: [1, 2"}}).encode()))).ok.payload.to_bytes())
+    assert not bad_yaml.ok and "e.yaml" in bad_yaml.error
+    lease = LeaseReply.decode(next(iter(bus.session.get(
+        "mail/orch/lease", timeout=5,
+        payload=json.dumps({"worker_id": "ghost", "slot": 0, "kinds": ["svctest_count"], "code_versions": {}}).encode()
+    ))).ok.payload.to_bytes())
+    assert lease.job is None and "liveliness" in lease.reason
+    bus.worker()
+    run_id = bus.client.submit(two_stage(tmp_path)).run_ids[0]
+    assert bus.client.wait([run_id], timeout_s=30)[run_id].status == "succeeded"
+
+
+def test_orchestrator_killed_and_restarted_resumes_without_recomputing(tmp_path, endpoint):
+    artifacts = tmp_path / "artifacts"
+    settings = orchestrator_settings(endpoint, artifacts)
+    orch = spawn_orchestrator(settings)
+    bus = Bus(endpoint, artifacts, tmp_path / "logs")
+    try:
+        bus.worker()
+        path = write_experiment(tmp_path, """
+            name: resume
+            stages:
+              fast: {kind: svctest_count, items: 4, per_shard: 4}
+              slow: {kind: svctest_count, items: 4, per_shard: 2, seconds_per_item: 0.5, offset: 10}
+              total: {kind: svctest_total, inputs: {values: slow}}
+            """)
+        reply = wait_for(lambda: _try_submit(bus.client, path), 30, what="the orchestrator to answer")
+        run_id = reply.run_ids[0]
+        wait_for(lambda: dict(db_rows(artifacts, "SELECT name, status FROM run_stages")) ==
+                 {"fast": "succeeded", "slow": "running", "total": "pending"}, 30, what="fast done, slow running")
+        fast_jobs = db_rows(artifacts, "SELECT job_id, attempts FROM jobs JOIN run_stages USING (comp_id)"
+                                       " WHERE run_stages.name='fast' AND role='merge'")
+        os.kill(orch.pid, signal.SIGKILL)
+        orch.join(10)
+        orch = spawn_orchestrator(settings)
+        status = bus.client.wait([run_id], timeout_s=90)[run_id]
+        assert status.status == "succeeded", status.error
+        rep = report(artifacts, run_id)
+        assert rep["stages"]["total"]["metrics"]["total"] == sum((10 + i) ** 2 for i in range(4))
+        # the stage that finished before the crash kept its single attempt and its output
+        assert db_rows(artifacts, "SELECT attempts FROM jobs WHERE job_id=?", (fast_jobs[0][0],))[0][0] == fast_jobs[0][1] == 1
+        manifest = json.loads((artifacts / rep["stages"]["fast"]["artifact"] / "_COMPLETE.json").read_text())
+        assert manifest["job_id"] == fast_jobs[0][0]
+    finally:
+        bus.close()
+        stop_process(orch)
+
+
+def _try_submit(client: Client, path: str):
+    try:
+        return client.submit(path)
+    except RuntimeError:
+        return None
+
+
+def test_cli_submit_status_cancel_against_a_served_orchestrator(tmp_path, orchestrator, bus, capsys):
+    from orchestrator.cli import main
+
+    path = two_stage(tmp_path)
+    assert main(["submit", path, "stages.count.items=6", "--connect", bus.endpoint]) == 0
+    run_id = capsys.readouterr().out.strip()
+    assert run_id.startswith("svc-")
+    bus.worker()
+    assert bus.client.wait([run_id], timeout_s=60)[run_id].status == "succeeded"
+    assert main(["status", run_id, "--connect", bus.endpoint, "--json"]) == 0
+    status = json.loads(capsys.readouterr().out)
+    assert status[0]["status"] == "succeeded" and status[0]["stages"][0]["metrics"]["n"] == 6
+    assert main(["cancel", run_id, "--connect", bus.endpoint]) == 1  # already finished
+    assert main(["submit", path, "stages.count.items=zero", "--connect", bus.endpoint]) == 2
+    assert "stages.count.items" in capsys.readouterr().err

@@ -1,0 +1,1 @@
+"""What runs inside a stage: the worker runtime, the stages, simulation, models, trajectory logs."""

@@ -1,0 +1,305 @@
+"""The worker: a process that leases jobs from the orchestrator over zenoh and runs stages.
+
+Each slot is a thread that asks `mail/orch/lease` for a job, runs it against local directories
+(fetched from the artifact store), publishes the output atomically, and reports the result,
+retrying until the orchestrator acknowledges it (the orchestrator may be restarting). The
+worker's liveliness token is what tells the orchestrator it still holds its jobs.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+import orchestrator
+from orchestrator.bus.keys import Keys
+from orchestrator.bus.messages import (
+    Ack,
+    BadMessage,
+    JobSpec,
+    LeaseReply,
+    LeaseRequest,
+    LogLine,
+    Progress,
+    ResultReport,
+    RunEvent,
+    WorkerInfo,
+    json_safe,
+)
+from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session
+from orchestrator.store.artifacts import ArtifactStore
+from workers.context import JobCancelled, MergeContext, StageContext
+from workers.stages import registry
+from workers.stages.base import Shard
+
+log = logging.getLogger("mail.worker")
+
+
+class WorkerSettings(BaseModel):
+    """How a worker runs: the single source of its defaults."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    connect: list[str] = [DEFAULT_ENDPOINT]
+    mode: str = Field("client", pattern="^(client|peer)$")
+    artifacts: str | None = Field(None, description="artifact root as this host sees it; default: the orchestrator's")
+    kinds: list[str] | None = Field(None, description="stage kinds to run; default: every registered kind")
+    slots: int = Field(1, ge=1)
+    prefix: str = "mail"
+    worker_id: str | None = None
+    zenoh_config: str | None = None
+    lease_timeout_s: float = Field(15.0, gt=0, description="must exceed the orchestrator's lease_park_s")
+    retry_interval_s: float = Field(0.5, gt=0)
+    result_deadline_s: float = Field(900.0, gt=0, description="how long to keep reporting a result to an absent orchestrator")
+    connect_wait_s: float = Field(300.0, ge=0, description="how long to wait for the orchestrator at start-up")
+    progress_interval_s: float = Field(0.1, ge=0)
+
+
+def default_worker_id() -> str:
+    host = "".join(ch if ch.isalnum() or ch in "-_" else "-" for ch in socket.gethostname())[:32] or "host"
+    return f"{host}-{os.getpid()}-{uuid.uuid4().hex[:4]}"
+
+
+class Worker:
+    def __init__(self, settings: WorkerSettings):
+        self.settings = settings
+        self.keys = Keys(settings.prefix)
+        self.worker_id = settings.worker_id or default_worker_id()
+        self.kinds = sorted(settings.kinds) if settings.kinds is not None else registry.kinds()
+        unknown = [k for k in self.kinds if k not in registry.kinds()]
+        if unknown:
+            raise ValueError(f"unknown stage kind(s) {', '.join(unknown)}; known: {', '.join(registry.kinds())}")
+        self.code_versions = {k: registry.code_version(k) for k in self.kinds}
+        self.stop_event = threading.Event()
+        self._stores: dict[str, ArtifactStore] = {}
+        self._session = None
+        self._entities: list[Any] = []
+        self._threads: list[threading.Thread] = []
+        self._warned: set[str] = set()
+        self.jobs_done = 0
+
+    # -- lifecycle -----------------------------------------------------------------------------
+
+    def start(self) -> Worker:
+        s = self.settings
+        self._session = open_session(s.mode, connect=s.connect, config_file=s.zenoh_config, wait_s=s.connect_wait_s)
+        info = WorkerInfo(worker_id=self.worker_id, host=socket.gethostname(), pid=os.getpid(),
+                          version=orchestrator.__version__, kinds=self.kinds, code_versions=self.code_versions,
+                          slots=s.slots, started=time.time())
+
+        def on_info(query):
+            try:
+                query.reply(query.key_expr, info.encode())
+            finally:
+                query.drop()
+
+        self._entities = [
+            self._session.declare_queryable(self.keys.worker_info(self.worker_id), on_info),
+            self._session.liveliness().declare_token(self.keys.worker(self.worker_id)),
+        ]
+        self._threads = [threading.Thread(target=self._slot_loop, args=(i,), name=f"slot-{i}", daemon=True)
+                         for i in range(s.slots)]
+        for t in self._threads:
+            t.start()
+        log.info("worker %s connected to %s with kinds %s", self.worker_id, ", ".join(s.connect), ", ".join(self.kinds))
+        return self
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self.stop_event.set()
+        for t in self._threads:
+            t.join(timeout=timeout)
+        for e in self._entities:
+            try:
+                e.undeclare()
+            except Exception:  # already gone with a closing session
+                pass
+        self._entities = []
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    def __enter__(self) -> Worker:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    # -- the lease loop ------------------------------------------------------------------------
+
+    def _slot_loop(self, slot: int) -> None:
+        request = LeaseRequest(worker_id=self.worker_id, slot=slot, kinds=self.kinds, code_versions=self.code_versions)
+        while not self.stop_event.is_set():
+            reply = self._ask(self.keys.lease, request.encode(), LeaseReply, self.settings.lease_timeout_s)
+            if reply is None:
+                self.stop_event.wait(self.settings.retry_interval_s)
+                continue
+            if reply.job is None:
+                if reply.reason != "no job":
+                    self._warn_once(reply.reason)
+                    self.stop_event.wait(self.settings.retry_interval_s)
+                continue
+            self._execute(reply.job)
+
+    def _ask(self, key: str, payload: bytes, model: type, timeout: float):
+        """One query; the decoded reply, or None when nobody answered or the answer was bad."""
+        try:
+            for rep in self._session.get(key, payload=payload, timeout=timeout):
+                if rep.ok is not None:
+                    try:
+                        return model.decode(rep.ok.payload.to_bytes())
+                    except BadMessage as e:
+                        log.warning("malformed reply on %s: %s", key, e)
+                        return None
+                try:
+                    err = Ack.decode(rep.err.payload.to_bytes()).message
+                except BadMessage:
+                    err = "unreadable error reply"
+                self._warn_once(f"orchestrator answered {key} with an error: {err}")
+                return None
+        except Exception as e:  # session closing under us during shutdown
+            if not self.stop_event.is_set():
+                log.warning("query %s failed: %s", key, e)
+        return None
+
+    def _warn_once(self, message: str) -> None:
+        if message not in self._warned:
+            self._warned.add(message)
+            log.warning(message)
+
+    # -- running one job -----------------------------------------------------------------------
+
+    def _store(self, job: JobSpec) -> ArtifactStore:
+        root = self.settings.artifacts or job.artifact_root
+        if root not in self._stores:
+            self._stores[root] = ArtifactStore(root)
+        return self._stores[root]
+
+    def _execute(self, job: JobSpec) -> None:
+        cancelled = threading.Event()
+
+        def on_event(sample):
+            try:
+                ev = RunEvent.decode(sample.payload.to_bytes())
+            except BadMessage:
+                return
+            if ev.type == "run" and ev.status in ("cancelled", "failed"):
+                cancelled.set()
+
+        shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
+        sub = self._session.declare_subscriber(self.keys.event(job.run_id), on_event)
+        store = self._store(job)
+        staging = None
+        try:
+            ctx, stage = self._context(job, store, cancelled, shard_label)
+            staging = ctx.output_dir
+            ctx.progress(0, None, force=True)
+            metrics = stage.merge(ctx) if job.role == "merge" else stage.run(ctx)
+            metrics = json_safe(metrics or {})
+            ctx.check_cancelled()
+            (staging / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
+            store.publish(staging, job.output, {
+                "kind": job.kind, "stage": job.stage, "fingerprint": job.fingerprint, "job_id": job.job_id,
+                "attempt": job.attempt, "worker_id": self.worker_id, "code_version": self.code_versions[job.kind],
+                "metrics": metrics, "created": time.time(),
+            }, replace=job.replace)
+            result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id,
+                                  status="succeeded", metrics=metrics)
+        except JobCancelled as e:
+            log.info("job %s cancelled: %s", job.job_id, e)
+            result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id, status="cancelled")
+        except Exception as e:
+            log.error("job %s (%s %s) failed: %s: %s", job.job_id, job.stage, shard_label, type(e).__name__, e)
+            result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id, status="failed",
+                                  error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-8000:])
+        finally:
+            sub.undeclare()
+        if staging is not None and staging.exists() and result.status != "succeeded":
+            shutil.rmtree(staging, ignore_errors=True)
+        self._report(result)
+        self.jobs_done += 1
+
+    def _context(self, job: JobSpec, store: ArtifactStore, cancelled: threading.Event, shard_label: str):
+        stage_cls = registry.get(job.kind)
+        config = stage_cls.Config.model_validate(job.config)
+        stage = stage_cls(config, seed=job.seed)
+        inputs = {slot: [store.local_path(ref.location) for ref in refs] for slot, refs in job.inputs.items()}
+        input_metrics = {slot: [ref.metrics for ref in refs] for slot, refs in job.inputs.items()}
+        staging = store.staging_dir(job.output, f"{job.job_id}-{job.attempt}")
+        common: dict[str, Any] = dict(
+            config=config, seed=job.seed, run_id=job.run_id, stage=job.stage, job_id=job.job_id, output_dir=staging,
+            inputs=inputs, input_metrics=input_metrics,
+            shard=Shard(job.shard.index, job.shard.count, job.shard.params) if job.shard else None,
+            publish_progress=self._progress_publisher(job, shard_label),
+            publish_log=self._log_publisher(job, shard_label),
+            cancelled=cancelled, min_progress_interval_s=self.settings.progress_interval_s,
+        )
+        if job.role == "merge":
+            dirs = [store.local_path(loc) for loc in job.shard_locations]
+            metrics = [(store.manifest(loc) or {}).get("metrics", {}) for loc in job.shard_locations]
+            return MergeContext(**common, shard_dirs=dirs, shard_metrics=metrics), stage
+        return StageContext(**common), stage
+
+    def _progress_publisher(self, job: JobSpec, shard_label: str) -> Callable[..., None]:
+        key = self.keys.progress(job.run_id, job.stage, shard_label)
+
+        def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
+            msg = Progress(run_id=job.run_id, stage=job.stage, shard=shard_label, worker_id=self.worker_id,
+                           done=done, total=total, unit=unit, metrics=metrics)
+            self._session.put(key, msg.encode())
+
+        return publish
+
+    def _log_publisher(self, job: JobSpec, shard_label: str) -> Callable[[str, str], None]:
+        key = self.keys.log(job.run_id, job.stage)
+
+        def publish(level: str, message: str) -> None:
+            msg = LogLine(run_id=job.run_id, stage=job.stage, shard=shard_label, worker_id=self.worker_id,
+                          level=level, message=message)
+            self._session.put(key, msg.encode())
+
+        return publish
+
+    def _report(self, result: ResultReport) -> None:
+        """Report until acknowledged: the orchestrator may be restarting right now."""
+        deadline = time.monotonic() + self.settings.result_deadline_s
+        while time.monotonic() < deadline:
+            ack = self._ask(self.keys.result(result.job_id), result.encode(), Ack, self.settings.lease_timeout_s)
+            if ack is not None:
+                if not ack.ok:
+                    log.warning("orchestrator refused result of %s: %s", result.job_id, ack.message)
+                return
+            if self.stop_event.wait(self.settings.retry_interval_s):
+                return
+        log.error("gave up reporting the result of %s after %.0f s", result.job_id, self.settings.result_deadline_s)
+
+
+def worker_main(settings_json: str, prepare: Callable[[], None] | None = None, log_file: str | None = None) -> None:
+    """Entry point of a worker process (started with `spawn`, never forked from a zenoh holder).
+    `prepare` runs first, e.g. to register stage kinds that tests define."""
+    from orchestrator.logs import setup_logging
+
+    setup_logging(log_file=log_file)
+    if prepare is not None:
+        prepare()
+    import workers.stages  # noqa: F401  (built-in kinds register on import)
+
+    settings = WorkerSettings.model_validate_json(settings_json)
+    worker = Worker(settings)
+    done = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: done.set())
+    with worker:
+        while not done.wait(0.5):
+            pass

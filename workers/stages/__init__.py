@@ -1,0 +1,3 @@
+"""Built-in stage kinds register themselves here on import."""
+
+from workers.stages import registry  # noqa: F401
