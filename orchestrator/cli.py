@@ -114,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import workers.stages  # noqa: F401  (the built-in stage kinds register on import)
     from orchestrator.config import ConfigError
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError
@@ -123,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return COMMANDS[args.command](args, console)
     except (ConfigError, PlanError, UsageError) as e:
-        console.print(f"[red]error:[/red] {e}", markup=True, highlight=False)
+        print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/yellow]")
@@ -132,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from orchestrator.client import OrchestratorUnreachable
 
         if isinstance(e, OrchestratorUnreachable):
-            console.print(f"[red]error:[/red] {e} (is `mail-lfd serve` running, and is --connect right?)")
+            print(f"error: {e} (is `mail-lfd serve` running, and is --connect right?)", file=sys.stderr)
             return EXIT_UNREACHABLE
         raise
 
@@ -211,11 +212,11 @@ def cmd_submit(args, console: Console) -> int:
 
 
 def _watch(session, client, run_ids, prefix, console) -> int:
-    from orchestrator.progress_view import ProgressView, summary_table
+    from orchestrator.progress_view import ProgressView, stdout_console, summary_table
 
     with ProgressView(session, run_ids, prefix=prefix, console=console):
         statuses = client.wait(run_ids)
-    console.print(summary_table(list(statuses.values())))
+    stdout_console().print(summary_table(list(statuses.values())))
     return 0 if all(s.status == "succeeded" for s in statuses.values()) else EXIT_FAILED
 
 
@@ -230,7 +231,7 @@ def cmd_watch(args, console: Console) -> int:
 
 def cmd_status(args, console: Console) -> int:
     from orchestrator.client import OrchestratorUnreachable
-    from orchestrator.progress_view import summary_table
+    from orchestrator.progress_view import stdout_console, summary_table
 
     try:
         session, client = _client(args)
@@ -251,7 +252,7 @@ def cmd_status(args, console: Console) -> int:
     elif not statuses:
         console.print("no runs")
     else:
-        Console().print(summary_table(statuses))
+        stdout_console().print(summary_table(statuses))
     return 0
 
 

@@ -12,13 +12,13 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from rich.console import Console
 
 from orchestrator.bus.session import free_tcp_endpoint
-from orchestrator.progress_view import ProgressView, summary_table
+from orchestrator.progress_view import ProgressView, stdout_console, summary_table
 from orchestrator.service import Orchestrator, OrchestratorSettings
 from workers.runtime import WorkerSettings, worker_main
 
@@ -34,8 +34,10 @@ def run_embedded(
     force: Sequence[str] = (),
     prefix: str = "mail",
     console: Console | None = None,
+    prepare: Callable[[], None] | None = None,
 ) -> int:
-    """Run resolved experiments to the end; 0 only when every run succeeded."""
+    """Run resolved experiments to the end; 0 only when every run succeeded. `prepare` runs
+    first in every worker process (tests use it to register their own stage kinds)."""
     console = console or Console(stderr=True)
     n_workers = workers or os.cpu_count() or 1
     endpoint = free_tcp_endpoint()
@@ -58,7 +60,7 @@ def run_embedded(
                           f"{n_workers} worker(s), logs {log_dir}[/dim])")
             ws = WorkerSettings(connect=[endpoint], prefix=prefix, artifacts=artifacts)
             for i in range(n_workers):
-                p = ctx.Process(target=worker_main, args=(ws.model_dump_json(), None, str(log_dir / f"worker-{i}.log")),
+                p = ctx.Process(target=worker_main, args=(ws.model_dump_json(), prepare, str(log_dir / f"worker-{i}.log")),
                                 name=f"mail-worker-{i}")
                 p.start()
                 procs.append(p)
@@ -78,7 +80,7 @@ def run_embedded(
                 console.print("[yellow]interrupted: runs cancelled[/yellow]")
             statuses = [orch.scheduler.run_status(r) for r in run_ids]
             _stop_workers(procs)
-            console.print(summary_table(statuses))
+            stdout_console().print(summary_table(statuses))
             for st in statuses:
                 if st.error:
                     console.print(f"[red]{st.run_id}: {st.error}[/red]")

@@ -4,6 +4,7 @@ and `watch` (any orchestrator on the bus)."""
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 
@@ -94,9 +95,11 @@ class ProgressView:
 
 
 def summary_table(statuses: list[RunStatus]) -> Table:
-    table = Table(title="MAIL run summary")
-    for col in ("run", "stage", "kind", "status", "cached", "time (s)", "normalized performance", "metrics"):
-        table.add_column(col)
+    many = len(statuses) > 1
+    title = "MAIL run summary" + ("" if many or not statuses else f": {statuses[0].run_id} ({statuses[0].status})")
+    table = Table(title=title)
+    for col in (["run"] if many else []) + ["stage", "kind", "status", "cached", "time (s)", "normalized performance", "metrics"]:
+        table.add_column(col, overflow="fold")
     for st in statuses:
         for s in st.stages:
             perf = s.metrics.get(PERF_KEY)
@@ -104,9 +107,15 @@ def summary_table(statuses: list[RunStatus]) -> Table:
                          if isinstance(perf, dict) and "mean" in perf else "")
             others = ", ".join(f"{k}={_short(v)}" for k, v in s.metrics.items() if k != PERF_KEY and not isinstance(v, (dict, list)))
             color = {"succeeded": "green", "failed": "red", "cancelled": "yellow"}.get(s.status, "white")
-            table.add_row(st.run_id, s.name, s.kind, f"[{color}]{s.status}[/{color}]", "yes" if s.cached else "no",
-                          f"{s.duration_s:.1f}" if s.duration_s is not None else "", perf_text, others[:80])
+            table.add_row(*([st.run_id] if many else []), s.name, s.kind, f"[{color}]{s.status}[/{color}]",
+                          "yes" if s.cached else "no", f"{s.duration_s:.1f}" if s.duration_s is not None else "",
+                          perf_text, others[:100])
     return table
+
+
+def stdout_console() -> Console:
+    """Tables go to stdout, wide enough to stay readable when stdout is a file or a pipe."""
+    return Console() if sys.stdout.isatty() else Console(width=160)
 
 
 def _short(v: Any) -> str:

@@ -21,6 +21,7 @@ import uuid
 from collections.abc import Callable
 from typing import Any
 
+import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 import orchestrator
@@ -257,7 +258,10 @@ class Worker:
         def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
             msg = Progress(run_id=job.run_id, stage=job.stage, shard=shard_label, worker_id=self.worker_id,
                            done=done, total=total, unit=unit, metrics=metrics)
-            self._session.put(key, msg.encode())
+            # intermediate updates may be dropped under congestion; the final one may not
+            final = total is not None and done >= total
+            self._session.put(key, msg.encode(),
+                              congestion_control=zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP)
 
         return publish
 

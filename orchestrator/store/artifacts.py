@@ -16,7 +16,7 @@ import re
 import shutil
 import tempfile
 import uuid
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 MANIFEST = "_COMPLETE.json"
@@ -29,10 +29,10 @@ class ArtifactError(RuntimeError):
 
 def safe_key(key: str) -> str:
     """Keys are relative posix paths of plain names: no absolute paths, no `..`, no odd characters."""
-    parts = PurePosixPath(key).parts
-    if not parts or key.startswith("/") or any(p in ("..", ".") or not _SAFE_PART.match(p) for p in parts):
+    parts = key.split("/")
+    if not key or any(p in ("", "..", ".") or not _SAFE_PART.match(p) for p in parts):
         raise ArtifactError(f"unsafe artifact key {key!r}")
-    return "/".join(parts)
+    return key
 
 
 def stage_key(kind: str, fingerprint: str) -> str:

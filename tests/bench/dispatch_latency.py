@@ -34,6 +34,7 @@ from workers.stages.registry import register
 class TickConfig(StageConfig):
     jobs: int = Field(1, ge=1)
     progress_messages: int = Field(0, ge=0)
+    salt: int = Field(0, description="distinct values give distinct fingerprints, so nothing is cached")
 
 
 @register
@@ -121,7 +122,7 @@ def main() -> None:
             submit_to_start = []
             for i in range(single_runs):
                 t0 = time.time()
-                r = client.submit(experiment(tmp, f"single{i}", jobs=1)).run_ids[0]
+                r = client.submit(experiment(tmp, f"single{i}", jobs=1, salt=i)).run_ids[0]
                 client.wait([r], timeout_s=60, poll_s=0.05)
                 submit_to_start.append(starts[f"{r}/all"] - t0)
 

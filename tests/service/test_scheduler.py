@@ -1,0 +1,139 @@
+"""The scheduler's decisions on a real SQLite database and artifact directory, without a bus:
+retries, stale results, orphaned leases, code versions, --only and --force, recovery."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+from orchestrator.bus.messages import LeaseRequest, ResultReport
+from orchestrator.config import resolve
+from orchestrator.plan import PlanError
+from orchestrator.scheduler import Scheduler
+from orchestrator.store.artifacts import ArtifactStore
+from orchestrator.store.state import StateDB
+from workers.stages import registry
+
+import tests.service.stages  # noqa: F401  (registers the svctest kinds)
+
+KINDS = ["svctest_count", "svctest_total", "svctest_boom", "svctest_wait"]
+
+
+@pytest.fixture
+def sched(tmp_path):
+    db = StateDB(tmp_path / "state.sqlite")
+    events = []
+    s = Scheduler(db, ArtifactStore(tmp_path / "artifacts"), on_event=events.append)
+    s.events = events
+    yield s
+    db.close()
+
+
+def experiment(tmp_path, body: str, *overrides: str):
+    path = tmp_path / "exp.yaml"
+    path.write_text(textwrap.dedent(body))
+    return resolve(str(path), overrides=overrides)
+
+
+PIPELINE = """
+    name: unit
+    stages:
+      count: {kind: svctest_count, items: 2, per_shard: 2, retries: 1}
+      total: {kind: svctest_total}
+    """
+
+
+def lease(sched, worker="w1", slot=0, kinds=KINDS, versions=None):
+    versions = versions if versions is not None else {k: registry.code_version(k) for k in kinds}
+    return sched.lease(LeaseRequest(worker_id=worker, slot=slot, kinds=kinds, code_versions=versions), alive=True)
+
+
+def finish(sched, job, worker="w1", status="succeeded", metrics=None, error=""):
+    return sched.result(ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=worker, status=status,
+                                     metrics=metrics or {}, error=error))
+
+
+def test_a_job_lost_more_often_than_its_retries_fails_the_run(sched, tmp_path):
+    (run_id,), _ = sched.submit(experiment(tmp_path, PIPELINE))
+    first = lease(sched, "w1").job
+    assert first.kind == "svctest_count" and first.shard.index == 0
+    assert sched.worker_lost("w1") == 1
+    second = lease(sched, "w2").job
+    assert second.job_id == first.job_id and second.attempt == 2
+    sched.worker_lost("w2")
+    status = sched.run_status(run_id)
+    assert status.status == "failed"
+    assert "was lost on all 2 attempts" in status.error
+    assert lease(sched, "w3").job is None
+
+
+def test_stale_results_are_acknowledged_but_change_nothing(sched, tmp_path):
+    (run_id,), _ = sched.submit(experiment(tmp_path, PIPELINE))
+    job = lease(sched, "w1").job
+    sched.worker_lost("w1")
+    retry = lease(sched, "w2").job
+    ack = finish(sched, job, "w1", status="failed", error="late and wrong")
+    assert ack.ok and "stale" in ack.message
+    assert sched.run_status(run_id).status == "running"
+    assert retry.attempt == 2
+
+
+def test_a_slot_asking_again_gives_back_the_job_it_lost_track_of(sched, tmp_path):
+    sched.submit(experiment(tmp_path, PIPELINE))
+    job = lease(sched, "w1", slot=0).job
+    again = lease(sched, "w1", slot=0).job
+    assert again.job_id == job.job_id and again.attempt == 2
+
+
+def test_workers_with_other_code_are_refused_with_a_reason(sched, tmp_path):
+    sched.submit(experiment(tmp_path, PIPELINE))
+    reply = lease(sched, versions={k: "0000" for k in KINDS})
+    assert reply.job is None and "code version differs" in reply.reason and "svctest_count" in reply.reason
+    assert lease(sched, kinds=["svctest_boom"]).reason == "no job"
+
+
+def test_only_plans_the_named_stages_and_what_they_need(sched, tmp_path):
+    body = PIPELINE + "  other: {kind: svctest_count, items: 1, per_shard: 1, offset: 5}\n"
+    (run_id,), _ = sched.submit(experiment(tmp_path, body), only=["total"])
+    assert [s.name for s in sched.run_status(run_id).stages] == ["count", "total"]
+    with pytest.raises(PlanError, match="unknown stage"):
+        sched.submit(experiment(tmp_path, body), only=["nope"])
+    with pytest.raises(PlanError, match="not in the plan"):
+        sched.submit(experiment(tmp_path, body), only=["count"], force=["total"])
+
+
+def test_a_failed_shard_fails_the_run_and_cancels_its_siblings(sched, tmp_path):
+    (run_id,), _ = sched.submit(experiment(tmp_path, PIPELINE, "stages.count.items=4"))
+    a = lease(sched, "w1", slot=0).job
+    b = lease(sched, "w1", slot=1).job
+    finish(sched, a, status="failed", error="ValueError: bad particle")
+    status = sched.run_status(run_id)
+    assert status.status == "failed" and "bad particle" in status.error and "shard 0" in status.error
+    assert sched.db.one("SELECT status FROM jobs WHERE job_id=?", (b.job_id,))["status"] == "cancelled"
+    assert [e.status for e in sched.events if e.type == "run"][-1] == "failed"
+
+
+def test_recover_requeues_jobs_of_workers_that_did_not_return(sched, tmp_path):
+    sched.submit(experiment(tmp_path, PIPELINE, "stages.count.items=4"))
+    gone = lease(sched, "gone", slot=0).job
+    kept = lease(sched, "kept", slot=0).job
+    sched.recover(alive_workers={"kept"})
+    rows = {r["job_id"]: r["status"] for r in sched.db.query("SELECT job_id, status FROM jobs")}
+    assert rows[gone.job_id] == "pending" and rows[kept.job_id] == "leased"
+
+
+def test_events_are_published_only_after_the_transaction_commits(sched, tmp_path):
+    seen_committed = []
+
+    def check(event):
+        # a second connection sees only committed rows
+        import sqlite3
+
+        con = sqlite3.connect(sched.db.path)
+        seen_committed.append(con.execute("SELECT COUNT(*) FROM runs").fetchone()[0])
+        con.close()
+
+    sched._on_event = check
+    sched.submit(experiment(tmp_path, PIPELINE))
+    assert seen_committed and all(n == 1 for n in seen_committed)

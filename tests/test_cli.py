@@ -1,0 +1,113 @@
+"""The command line as a user meets it: exit codes, clear errors, no tracebacks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from orchestrator.cli import main
+from workers.trajlog import TrajectoryWriter
+
+import tests.service.stages  # noqa: F401  (registers the svctest kinds for validate)
+
+
+@pytest.fixture
+def experiment(tmp_path):
+    (tmp_path / "base.yaml").write_text("name: cli\nstages:\n  count: {kind: svctest_count, items: 4}\n")
+    path = tmp_path / "exp.yaml"
+    path.write_text(textwrap.dedent("""
+        extends: base.yaml
+        stages:
+          total: {kind: svctest_total, scale: 3}
+        """))
+    return path
+
+
+def test_validate_prints_the_resolved_config_and_the_plan(experiment, capsys):
+    assert main(["validate", str(experiment), "stages.count.items=5"]) == 0
+    out = capsys.readouterr().out
+    assert "items: 5" in out and "scale: 3" in out
+    assert "# stages: count@" in out and "-> total@" in out
+
+
+def test_validate_names_file_line_and_key_of_a_mistake(experiment, tmp_path, capsys):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("extends: exp.yaml\nstages:\n  total:\n    scale: many\n")
+    assert main(["validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml:4" in err and "stages.total.scale" in err
+    assert main(["validate", str(tmp_path / "missing.yaml")]) == 2
+    assert "no such experiment file" in capsys.readouterr().err
+
+
+def test_the_console_script_reports_errors_without_a_traceback(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: x\nstages:\n  a: {kind: no_such_kind}\n")
+    proc = subprocess.run([sys.executable, "-m", "orchestrator", "validate", str(bad)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr
+    assert "bad.yaml:3" in proc.stderr and "stages.a" in proc.stderr
+
+
+def test_schema_is_json_schema_for_experiment_files(capsys):
+    assert main(["schema"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert schema["$schema"].startswith("https://json-schema.org/")
+    assert {"name", "stages", "extends", "sweep"} <= set(schema["properties"])
+
+
+def _log(path, episodes=2, steps=3):
+    rng = np.random.default_rng(0)
+    with TrajectoryWriter(path, task="three_boxes", source="teacher") as w:
+        for e in range(episodes):
+            w.begin_episode(e, num_pickers=3, variant={"boxes": [0.1, 0.2, 0.3]})
+            for _ in range(steps):
+                w.observe(particles=rng.random((3, 3), dtype=np.float32), image=rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
+                w.step(rng.uniform(-1, 1, 18), reward=-0.5, performance=-0.5, normalized_performance=0.25)
+            w.observe(particles=rng.random((3, 3), dtype=np.float32), image=rng.integers(0, 255, (32, 32, 3), dtype=np.uint8))
+            w.end_episode(performance=-0.1, normalized_performance=0.9)
+
+
+def test_replay_summary_episode_and_video(tmp_path, capsys):
+    path = tmp_path / "log.mcap"
+    _log(path)
+    assert main(["replay", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "/camera/rgb" in out and "/particles" in out
+    assert main(["replay", str(path), "--topics"]) == 0
+    assert "foxglove.RawImage" in capsys.readouterr().out
+    assert main(["replay", str(path), "--episode", "1"]) == 0
+    assert "0.25" in capsys.readouterr().out
+    assert main(["replay", str(path), "--episode", "7"]) == 2
+    assert "7" in capsys.readouterr().err
+    video = tmp_path / "out.mp4"
+    assert main(["replay", str(path), "--video", str(video)]) == 0
+    assert video.stat().st_size > 0
+
+
+def test_replay_of_a_truncated_file_warns_and_reads_what_is_there(tmp_path, capsys):
+    path = tmp_path / "log.mcap"
+    _log(path, episodes=4)
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    assert main(["replay", str(cut)]) == 0
+    out = capsys.readouterr().out
+    assert "truncat" in out.lower()
+
+
+def test_status_without_orchestrator_or_state_is_a_clear_error(tmp_path, capsys):
+    code = main(["status", "--connect", "tcp/127.0.0.1:1", "--artifacts", str(tmp_path)])
+    assert code == 3
+    assert "no state database" in capsys.readouterr().err
+
+
+def test_report_of_an_unknown_run_is_a_clear_error(tmp_path, capsys):
+    assert main(["report", "nope", "--artifacts", str(tmp_path)]) == 2
+    assert "no report for run nope" in capsys.readouterr().err
