@@ -346,34 +346,44 @@ class Scheduler:
                       (now, rep.status, rep.error, rep.job_id, rep.attempt))
             comp = self.db.one("SELECT * FROM computations WHERE comp_id=?", (job["comp_id"],))
             if rep.status == "cancelled":
-                c.execute("UPDATE jobs SET status='cancelled', finished_at=? WHERE job_id=?", (now, rep.job_id))
-                return Ack(ok=True, message="cancelled")
-            if rep.status == "failed":
+                # the run was not cancelled (that case is above): the worker is shutting down
+                self._requeue(job, f"worker {rep.worker_id} gave the job back while shutting down")
+                ack, jobs_added = Ack(ok=True, message="job leased again"), True
+            elif rep.status == "failed":
                 c.execute("UPDATE jobs SET status='failed', finished_at=?, error=? WHERE job_id=?", (now, rep.error, rep.job_id))
                 self._fail_computation(comp, f"{_job_label(job)} failed on {rep.worker_id}: {rep.error}", rep.traceback)
-                return Ack(ok=True, message="failure recorded")
-            c.execute("UPDATE jobs SET status='succeeded', finished_at=?, metrics_json=? WHERE job_id=?",
-                      (now, dumps(rep.metrics), rep.job_id))
-            if job["role"] == "run" and job["shard_index"] is not None:
-                left = self.db.one("SELECT COUNT(*) AS n FROM jobs WHERE comp_id=? AND role='run' AND status!='succeeded'",
-                                   (job["comp_id"],))["n"]
-                if left == 0:
-                    c.execute("UPDATE jobs SET status='pending' WHERE comp_id=? AND role='merge' AND status='waiting'",
-                              (job["comp_id"],))
-                    jobs_added = True
+                ack = Ack(ok=True, message="failure recorded")
             else:
-                c.execute("UPDATE computations SET status='succeeded', metrics_json=?, finished=? WHERE comp_id=?",
-                          (dumps(rep.metrics), now, comp["comp_id"]))
-                for rs in self.db.query("SELECT run_id, name, cached FROM run_stages WHERE comp_id=? AND status='running'",
-                                        (comp["comp_id"],)):
-                    self._stage_done(rs["run_id"], rs["name"], comp["artifact"], rep.metrics, cached=bool(rs["cached"]))
-                    affected.append(rs["run_id"])
-            self._job_event(job, "succeeded")
+                affected, jobs_added = self._job_succeeded(job, comp, rep.metrics, now)
+                ack = Ack(ok=True, message="recorded")
         for run_id in affected:
             self.advance(run_id)
         if jobs_added:
             self._on_jobs_available()
-        return Ack(ok=True, message="recorded")
+        return ack
+
+    def _job_succeeded(self, job: Any, comp: Any, metrics: dict[str, Any], now: float) -> tuple[list[str], bool]:
+        """A shard unlocks the merge when it is the last; a whole output finishes the stage in
+        every run attached to it. Returns the runs to advance and whether jobs were added."""
+        c = self.db.conn
+        c.execute("UPDATE jobs SET status='succeeded', finished_at=?, metrics_json=? WHERE job_id=?",
+                  (now, dumps(metrics), job["job_id"]))
+        self._job_event(job, "succeeded")
+        if job["role"] == "run" and job["shard_index"] is not None:
+            left = self.db.one("SELECT COUNT(*) AS n FROM jobs WHERE comp_id=? AND role='run' AND status!='succeeded'",
+                               (job["comp_id"],))["n"]
+            if left:
+                return [], False
+            c.execute("UPDATE jobs SET status='pending' WHERE comp_id=? AND role='merge' AND status='waiting'", (job["comp_id"],))
+            return [], True
+        c.execute("UPDATE computations SET status='succeeded', metrics_json=?, finished=? WHERE comp_id=?",
+                  (dumps(metrics), now, comp["comp_id"]))
+        affected = []
+        for rs in self.db.query("SELECT run_id, name, cached FROM run_stages WHERE comp_id=? AND status='running'",
+                                (comp["comp_id"],)):
+            self._stage_done(rs["run_id"], rs["name"], comp["artifact"], metrics, cached=bool(rs["cached"]))
+            affected.append(rs["run_id"])
+        return affected, False
 
     def _fail_computation(self, comp: Any, error: str, tb: str = "") -> None:
         now = time.time()

@@ -89,6 +89,7 @@ class Worker:
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._warned: set[str] = set()
+        self._running: dict[str, threading.Event] = {}
         self.jobs_done = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -118,7 +119,11 @@ class Worker:
         return self
 
     def stop(self, timeout: float = 10.0) -> None:
+        """Running jobs are stopped and handed back (reported cancelled: the orchestrator leases
+        them again), so a worker shut down mid-job costs one attempt, not a hang."""
         self.stop_event.set()
+        for cancelled in list(self._running.values()):
+            cancelled.set()
         for t in self._threads:
             t.join(timeout=timeout)
         for e in self._entities:
@@ -200,6 +205,7 @@ class Worker:
 
         shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
         sub = self._session.declare_subscriber(self.keys.event(job.run_id), on_event)
+        self._running[job.job_id] = cancelled
         store = self._store(job)
         staging = None
         try:
@@ -226,6 +232,7 @@ class Worker:
                                   error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-8000:])
         finally:
             sub.undeclare()
+            self._running.pop(job.job_id, None)
         if staging is not None and staging.exists() and result.status != "succeeded":
             shutil.rmtree(staging, ignore_errors=True)
         self._report(result)

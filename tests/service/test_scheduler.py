@@ -137,3 +137,13 @@ def test_events_are_published_only_after_the_transaction_commits(sched, tmp_path
     sched._on_event = check
     sched.submit(experiment(tmp_path, PIPELINE))
     assert seen_committed and all(n == 1 for n in seen_committed)
+
+
+def test_a_job_handed_back_by_a_stopping_worker_is_leased_again(sched, tmp_path):
+    (run_id,), _ = sched.submit(experiment(tmp_path, PIPELINE))
+    job = lease(sched, "w1").job
+    ack = finish(sched, job, "w1", status="cancelled")
+    assert ack.ok and "leased again" in ack.message
+    again = lease(sched, "w2").job
+    assert again.job_id == job.job_id and again.attempt == 2
+    assert sched.run_status(run_id).status == "running"
