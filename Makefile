@@ -1,6 +1,6 @@
 # The two commands of the quickstart. Both set everything up first (scripts/setup.sh).
 VENV ?= .venv
-EXPERIMENT ?= configs/default.yaml
+EXPERIMENT ?= configs/three_boxes.yaml
 
 .PHONY: setup experiment test bench
 

@@ -114,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    import workers.stages  # noqa: F401  (the built-in stage kinds register on import)
+    import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
     from orchestrator.config import ConfigError
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError

@@ -77,7 +77,7 @@ class ProgressView:
             ev = RunEvent.decode(sample.payload.to_bytes())
         except BadMessage:
             return
-        if ev.type == "job" and ev.status == "leased":
+        if ev.type == "job" and ev.status in ("leased", "succeeded"):
             return
         what = ev.stage or "run"
         cached = " (cached)" if ev.cached and ev.status == "succeeded" else ""

@@ -168,7 +168,7 @@ class Orchestrator:
             for p in gone:
                 p.query.drop()
             n = self.scheduler.worker_lost(wid)
-            log.warning("worker %s left; %d job(s) leased again", wid, n)
+            log.log(logging.WARNING if n else logging.INFO, "worker %s left; %d job(s) leased again", wid, n)
 
     def _on_submit(self, query) -> None:
         req = SubmitRequest.decode(_payload(query))

@@ -405,3 +405,31 @@ def test_summary_counts(tmp_path, three_episodes):
     assert s2["truncated"]
     assert s2["topics"] == s["topics"]
     assert s2["complete_episodes"] == 3 and s2["duration_s"] == s["duration_s"]
+
+
+def test_merge_files_concatenates_shards_into_one_readable_file(tmp_path):
+    from workers.trajlog import merge_files
+
+    paths = []
+    for shard, indices in enumerate([(0, 1), (2,)]):
+        path = tmp_path / f"shard{shard}.mcap"
+        with TrajectoryWriter(path, task="three_boxes", source="random", start_time_ns=indices[0] * 4 * 10**9) as w:
+            for i in indices:
+                w.begin_episode(i, num_pickers=1, variant={"i": i})
+                for t in range(3):
+                    w.observe(particles=np.full((3, 3), i + t, np.float32))
+                    w.step(np.full(6, i, np.float32), reward=0.0, performance=-float(i), normalized_performance=t / 3)
+                w.observe(particles=np.full((3, 3), i + 3, np.float32))
+                w.end_episode(performance=-float(i), normalized_performance=1.0)
+        paths.append(path)
+    out = tmp_path / "merged.mcap"
+    assert merge_files(paths, out) == 3
+    with TrajectoryReader(out) as r:
+        assert r.metadata["task"] == "three_boxes"
+        episodes = list(r.episodes())
+        assert [e.index for e in episodes] == [0, 1, 2]
+        assert r.episode(2).particles[0, 0, 0] == 2.0
+        assert r.summary()["episodes"] == 3
+    assert np.all(episodes[1].actions == 1)
+    with pytest.raises(ValueError, match="more than one file"):
+        merge_files([paths[0], paths[0]], tmp_path / "dup.mcap")

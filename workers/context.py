@@ -37,6 +37,7 @@ class StageContext:
     cancelled: threading.Event = field(default_factory=threading.Event)
     min_progress_interval_s: float = 0.1
     _last_progress: float = field(default=0.0, repr=False)
+    _last: tuple[float, float | None, str] = field(default=(0, None, ""), repr=False)
 
     def input(self, slot: str) -> Path:
         """The single directory feeding `slot` (for slots that take one stage)."""
@@ -50,9 +51,16 @@ class StageContext:
         self.check_cancelled()
         now = time.monotonic()
         final = total is not None and done >= total
+        self._last = (done, total, unit)
         if force or final or now - self._last_progress >= self.min_progress_interval_s:
             self._last_progress = now
             self.publish_progress(done, total, unit, {k: float(v) for k, v in metrics.items()})
+
+    def finish_progress(self) -> None:
+        """The job is done: its bar ends full, whatever the stage reported last."""
+        done, total, unit = self._last
+        end = total if total is not None else max(done, 1)
+        self.publish_progress(end, end, unit or "job", {})
 
     def log(self, message: str, level: str = "info") -> None:
         log.log(_LEVELS.get(level, logging.INFO), "[%s/%s] %s", self.stage, self.shard.index if self.shard else "-", message)

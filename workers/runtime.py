@@ -215,6 +215,7 @@ class Worker:
             metrics = stage.merge(ctx) if job.role == "merge" else stage.run(ctx)
             metrics = json_safe(metrics or {})
             ctx.check_cancelled()
+            ctx.finish_progress()
             (staging / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True))
             store.publish(staging, job.output, {
                 "kind": job.kind, "stage": job.stage, "fingerprint": job.fingerprint, "job_id": job.job_id,
@@ -304,7 +305,7 @@ def worker_main(settings_json: str, prepare: Callable[[], None] | None = None, l
     setup_logging(log_file=log_file)
     if prepare is not None:
         prepare()
-    import workers.stages  # noqa: F401  (built-in kinds register on import)
+    import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
 
     settings = WorkerSettings.model_validate_json(settings_json)
     worker = Worker(settings)

@@ -57,6 +57,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType
+from mcap.writer import Writer as RawWriter
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
@@ -826,7 +827,7 @@ class TrajectoryReader:
             self._metadata = _metadata_dict(found)
         return self._metadata
 
-    def _episode_index(self) -> dict[int, tuple[int, int | None, int]] | None:
+    def episode_index(self) -> dict[int, tuple[int, int | None, int]] | None:
         raw = self._all_metadata().get(EPISODES_METADATA_NAME, {}).get("episodes")
         if raw is None:
             return None
@@ -893,7 +894,7 @@ class TrajectoryReader:
         """One episode, found through the ``mail.episodes`` time ranges and the chunk index when
         the file is whole; by streaming when it is not."""
         index = int(index)
-        ranges = self._episode_index() if self._seeking is not None else None
+        ranges = self.episode_index() if self._seeking is not None else None
         if ranges is not None and index in ranges and self._summary is not None:
             start, end, _ = ranges[index]
             kwargs = {"starting_at": start}
@@ -925,7 +926,7 @@ class TrajectoryReader:
                 entry["messages"] += int(counts.get(cid, 0))
             if s.statistics.message_count:
                 start, end = s.statistics.message_start_time, s.statistics.message_end_time
-            ranges = self._episode_index()
+            ranges = self.episode_index()
         if ranges is None:
             # stream: count every message, decode only /episode
             topics = {}
@@ -976,3 +977,48 @@ def read_episode_arrays(
     with TrajectoryReader(path, topics=topics) as reader:
         return list(reader.episodes(include_incomplete=include_incomplete))
 
+
+
+def merge_files(inputs: list[str | os.PathLike], output: str | os.PathLike, *, chunk_size: int = 1024 * 1024) -> int:
+    """Concatenate trajectory files (the shards of one stage, in order) into one, copying the
+    messages as they are. Episode indices must be distinct and log times should not overlap
+    (shards start their writers at `start_time_ns` of their first episode). Published
+    atomically like a writer's file; returns the number of episodes."""
+    output = Path(output)
+    partial = output.with_name(output.name + ".partial")
+    file_meta: dict[str, str] | None = None
+    episodes: list[list] = []
+    with open(partial, "wb") as f:
+        writer = RawWriter(f, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="mail-lfd trajlog")
+        schema_ids: dict[tuple[str, str, bytes], int] = {}
+        channel_ids: dict[tuple[str, int], int] = {}
+        for path in inputs:
+            with TrajectoryReader(path) as reader:
+                meta = reader.metadata
+                index = reader.episode_index()
+            if file_meta is None:
+                file_meta = meta
+            elif (meta.get("task"), meta.get("source")) != (file_meta.get("task"), file_meta.get("source")):
+                raise ValueError(f"{path}: task/source {meta.get('task')}/{meta.get('source')} differ from the first file's")
+            for i, (start, end, steps) in (index or {}).items():
+                if any(e[0] == i for e in episodes):
+                    raise ValueError(f"{path}: episode {i} appears in more than one file")
+                episodes.append([i, start, end, steps])
+            for schema, channel, message in iter_raw_messages(path):
+                skey = (schema.name, schema.encoding, schema.data) if schema else ("", "", b"")
+                if skey not in schema_ids:
+                    schema_ids[skey] = writer.register_schema(name=skey[0], encoding=skey[1], data=skey[2]) if schema else 0
+                ckey = (channel.topic, schema_ids[skey])
+                if ckey not in channel_ids:
+                    channel_ids[ckey] = writer.register_channel(topic=channel.topic, message_encoding=channel.message_encoding,
+                                                                schema_id=schema_ids[skey], metadata=dict(channel.metadata))
+                writer.add_message(channel_id=channel_ids[ckey], log_time=message.log_time, data=message.data,
+                                   publish_time=message.publish_time, sequence=message.sequence)
+        writer.add_metadata(METADATA_NAME, file_meta or {})
+        writer.add_metadata(EPISODES_METADATA_NAME, {"episodes": json.dumps(sorted(episodes))})
+        writer.finish()
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(partial, output)
+    return len(episodes)

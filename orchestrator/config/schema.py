@@ -17,6 +17,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Di
 
 from workers.stages import registry
 from workers.stages.base import Stage, StageConfig
+from workers.stages.envconfig import EnvConfig, merge
 
 STAGE_NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
 EXPERIMENT_NAME_PATTERN = r"^[A-Za-z0-9_.-]+$"
@@ -78,6 +79,7 @@ class Experiment(BaseModel):
         description="experiment name: letters, digits, '_', '.', '-'")
     description: str = ""
     seed: int = 0
+    env: EnvConfig | None = Field(None, description="the simulated task every stage with an `env` field starts from")
     stages: dict[StageName, StageBlock] = Field(min_length=1)
 
     @classmethod
@@ -96,7 +98,7 @@ class Experiment(BaseModel):
                     block = {}
                 if isinstance(block, dict) and "kind" not in block:
                     block = {**block, "kind": name}
-                stages[name] = block
+                stages[name] = _with_shared_env(block, data.get("env"), cls.kinds)
             data = {**data, "stages": stages}
         return data
 
@@ -153,6 +155,22 @@ class Experiment(BaseModel):
             else:  # unreachable for validated experiments (cycles are rejected)
                 raise ValueError(f"dependency cycle among {pending}")
         return order
+
+
+def _with_shared_env(block: Any, env: Any, kinds: dict[str, type[Stage]]) -> Any:
+    """A stage whose config has an `env` field starts from the experiment's `env:`; the block's
+    own `env` entries win. A block naming another task keeps its own env untouched."""
+    if not isinstance(env, dict) or not isinstance(block, dict):
+        return block
+    stage = kinds.get(block.get("kind")) if isinstance(block.get("kind"), str) else None
+    if stage is None or "env" not in stage.Config.model_fields:
+        return block
+    own = block.get("env")
+    if own is None:
+        return {**block, "env": env}
+    if not isinstance(own, dict) or own.get("task", env.get("task")) != env.get("task"):
+        return block
+    return {**block, "env": merge(env, own)}
 
 
 def _resolve_slots(name: str, block: StageBlock, stage: type[Stage], stages: dict[str, StageBlock],

@@ -1,3 +1,2 @@
-"""Built-in stage kinds register themselves here on import."""
-
-from workers.stages import registry  # noqa: F401
+"""Stage kinds. `builtin` imports (and so registers) the project's own kinds; the registry is
+closed: only kinds registered from Python code exist."""

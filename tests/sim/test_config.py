@@ -1,0 +1,45 @@
+import pytest
+from pydantic import ValidationError
+
+from workers.sim import ClothFoldConfig, DryClothConfig, ThreeBoxesConfig, default_task_config, parse_task_config
+from workers.sim.config import TASK_NAMES
+
+
+def test_defaults_parse_by_task_name():
+    for name, cls in zip(TASK_NAMES, (ClothFoldConfig, DryClothConfig, ThreeBoxesConfig)):
+        cfg = parse_task_config({"task": name})
+        assert isinstance(cfg, cls)
+        assert cfg.horizon == 3
+        assert (cfg.camera.width, cfg.camera.height) == (32, 32)
+    assert default_task_config("cloth_fold").cloth.resolution == 16
+
+
+def test_nested_overrides_and_strictness():
+    cfg = default_task_config("dry_cloth", cloth={"resolution": 24, "mass": 0.2}, horizon=1)
+    assert cfg.cloth.resolution == 24 and cfg.cloth.mass == 0.2 and cfg.horizon == 1
+    with pytest.raises(ValidationError):
+        default_task_config("cloth_fold", colth={"resolution": 8})
+    with pytest.raises(ValidationError):
+        ClothFoldConfig(horizon=0)
+    with pytest.raises(ValidationError):
+        parse_task_config({"task": "no_such_task"})
+
+
+def test_nested_overrides_keep_the_task_defaults():
+    cfg = default_task_config("three_boxes", pickers={"speed": 0.5})
+    assert cfg.pickers.speed == 0.5
+    assert cfg.pickers.grasp_radius == ThreeBoxesConfig().pickers.grasp_radius
+    assert cfg.pickers.lift_stagger == ThreeBoxesConfig().pickers.lift_stagger > 0
+    assert default_task_config("dry_cloth", camera={"width": 64}).camera.lookat == DryClothConfig().camera.lookat
+
+
+def test_three_boxes_fits_a_panda():
+    cfg = default_task_config("three_boxes")
+    assert cfg.boxes.size < 0.08
+    base = cfg.robot_base.position[0]
+    for x in (cfg.line_start, cfg.line_end, *cfg.goals):
+        assert 0.3 <= x - base <= 0.75
+    with pytest.raises(ValidationError):
+        default_task_config("three_boxes", line_end=0.9)
+    with pytest.raises(ValidationError):
+        default_task_config("three_boxes", boxes={"size": 0.09})

@@ -1,0 +1,70 @@
+"""One action is a whole pick-and-place: grasp within the radius, carry, release, settle."""
+
+import numpy as np
+
+from workers.sim.physics import edge_strain
+from workers.sim.pickers import carry_waypoints, choose_grasps
+
+
+def test_choose_grasps_nearest_within_radius():
+    cands = np.array([[0, 0, 0], [0.1, 0, 0], [0.3, 0, 0]], dtype=float)
+    picks = np.array([[0.09, 0, 0], [0.2, 0, 0], [0.31, 0, 0.02]])
+    assert choose_grasps(cands, picks, 0.05) == [1, None, 2]
+    assert choose_grasps(np.zeros((0, 3)), picks[:1], 0.05) == [None]
+
+
+def test_waypoints_lift_over_the_higher_end_and_floor():
+    starts = np.array([[0.0, 0, 0.0], [0.1, 0, 0.05]])
+    places = np.array([[0.5, 0, 0.1], [0.2, 0, 0.0]])
+    w = carry_waypoints(starts, places, lift=0.1, floor=np.array([0.3, 0.0]), stagger=0.02)
+    assert np.allclose(w[1][:, 2], [0.4, 0.17]) and np.allclose(w[2][:, 2], [0.4, 0.17])
+    assert np.allclose(w[0], starts) and np.allclose(w[-1], places)
+
+
+def test_corner_lands_near_the_place_point(make_small_env):
+    env = make_small_env("cloth_fold")
+    env.reset(env.sampler(0))
+    corner = env.task.corner_ids(env.physics)[0]
+    p = env.physics.particles()
+    place = p[corner] + np.array([-0.12, -0.04, 0.0])  # outwards: drag the cloth by its corner
+    env.step(env.action_space.encode(p[corner][None], place[None]))
+    assert env.last_pick_place.grasped == (int(corner),)
+    after = env.physics.particles()
+    assert np.linalg.norm(after[corner, :2] - place[:2]) < 0.03
+    assert np.abs(edge_strain(env.physics)).max() < 0.1  # settled cloth is not stretched
+    assert after[:, 2].min() > -1e-3  # nothing under the ground
+
+
+def test_box_lands_near_the_place_point(make_small_env):
+    env = make_small_env("three_boxes")
+    env.reset(env.sampler(0))
+    boxes = env.task.objects(env.physics)
+    place = boxes[1] + np.array([0.0, 0.1, 0.0])  # off the line, where nothing is in the way
+    env.step(env.action_space.encode(boxes[1][None], place[None]))
+    after = env.task.objects(env.physics)
+    assert np.linalg.norm(after[1] - place) < 0.01
+    assert np.allclose(after[[0, 2]], boxes[[0, 2]], atol=1e-3)  # the others stay
+
+
+def test_picker_grasping_nothing_changes_nothing(make_small_env):
+    for task in ("cloth_fold", "three_boxes"):
+        env = make_small_env(task, num_pickers=2)
+        env.reset(env.sampler(0))
+        qpos, qvel = env.physics.data.qpos.copy(), env.physics.data.qvel.copy()
+        empty = np.array([env.action_space.high[0], env.action_space.high[1], env.action_space.high[2]])
+        ts = env.step(env.action_space.encode(np.stack([empty, empty]), np.stack([empty * 0.9, empty * 0.8])))
+        assert env.last_pick_place.grasped == (None, None) and env.last_pick_place.physics_steps == 0
+        assert np.array_equal(env.physics.data.qpos, qpos) and np.array_equal(env.physics.data.qvel, qvel)
+        assert np.allclose(ts.observation["pickers"], [empty * 0.9, empty * 0.8])
+
+
+def test_one_empty_picker_does_not_disturb_the_other(make_small_env):
+    env = make_small_env("three_boxes", num_pickers=2)
+    env.reset(env.sampler(0))
+    boxes = env.task.objects(env.physics)
+    empty = np.array(env.action_space.high)
+    goal = boxes[0] + np.array([0.0, -0.1, 0.0])
+    env.step(env.action_space.encode(np.stack([boxes[0], empty]), np.stack([goal, empty * 0.9])))
+    assert env.last_pick_place.grasped == (0, None)
+    after = env.task.objects(env.physics)
+    assert np.linalg.norm(after[0] - goal) < 0.01 and np.allclose(after[1:], boxes[1:], atol=1e-3)

@@ -1,0 +1,26 @@
+"""Figures stages put next to their outputs (PNG, headless): what a person would rather look at
+than a table of numbers."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+
+def histogram(values: Sequence[float], path: Path, title: str, xlabel: str = "final normalized performance",
+              bins: int = 20) -> Path:
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    if len(values):
+        ax.hist(values, bins=bins, color="#3b75af", edgecolor="white")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("episodes")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,0 +1,272 @@
+"""Typed configs of the simulated tasks: the single source of every default.
+
+World convention: z is up, the ground is the plane z = 0, lengths in metres, masses in kg.
+Every number the simulation uses (geometry, physics, picker motion, camera, metrics, variant
+ranges) is a field here; the other modules read them and carry no constants of their own.
+
+Pick one task config by its ``task`` field (``cloth_fold``, ``dry_cloth``, ``three_boxes``);
+``parse_task_config`` turns a plain dict (e.g. from YAML) into the right model.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+
+Vec3 = tuple[float, float, float]
+RGBA = tuple[float, float, float, float]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Bounds(_Frozen):
+    """An axis-aligned box in the task frame."""
+
+    low: Vec3
+    high: Vec3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Bounds:
+        if any(lo >= hi for lo, hi in zip(self.low, self.high)):
+            raise ValueError(f"bounds low {self.low} must be below high {self.high} on every axis")
+        return self
+
+
+class PhysicsConfig(_Frozen):
+    """MuJoCo <option>: integrator and solver."""
+
+    timestep: float = Field(0.01, gt=0, description="s; 0.02 makes the cloth slide instead of fold")
+    integrator: Literal["implicitfast", "implicit", "Euler", "RK4", "discrete"] = "implicitfast"
+    solver: Literal["Newton", "CG", "PGS"] = "Newton"
+    iterations: int = Field(30, ge=1, description="constraint solver iterations per step")
+    ls_iterations: int = Field(10, ge=1, description="line-search iterations per solver iteration")
+    tolerance: float = Field(1e-6, gt=0, description="solver early-termination tolerance")
+    cone: Literal["pyramidal", "elliptic"] = "pyramidal"
+    gravity: Vec3 = (0.0, 0.0, -9.81)
+
+
+class PickerConfig(_Frozen):
+    """How one pick-and-place action is carried out by the pickers."""
+
+    speed: float = Field(0.3, gt=0, description="m/s, picker speed while holding something")
+    grasp_radius: float = Field(0.06, gt=0, description="m, nearest particle/box within this")
+    lift_height: float = Field(0.1, ge=0, description="m, carry height above the highest of pick, place and any obstacle crossed")
+    settle_time_max: float = Field(1.5, ge=0, description="s of simulated time to let things settle after release")
+    settle_speed: float = Field(0.02, gt=0, description="m/s; settling stops once every particle is slower")
+    settle_check_every: int = Field(10, ge=1, description="physics steps between settle checks")
+    motion_profile: Literal["linear", "smooth"] = Field(
+        "linear", description="per segment: constant speed, or a cubic ease-in/out (peak 1.5x the mean speed)"
+    )
+    grasp_solimp: tuple[float, float, float] = Field(
+        (0.99, 0.999, 0.001), description="grasp equality solimp; a softer grasp lets the cloth slip out under load"
+    )
+    grasp_solref: tuple[float, float] = (0.02, 1.0)
+    marker_radius: float = Field(0.01, gt=0, description="m, the pickers' visual spheres (no collision)")
+    marker_rgba: RGBA = (1.0, 1.0, 1.0, 1.0)
+    home: Vec3 = Field((0.0, 0.0, 0.5), description="where the pickers wait after a reset")
+    home_spacing: float = Field(0.1, ge=0, description="m between pickers along x at home")
+    lift_stagger: float = Field(
+        0.0, ge=0, description="m, picker i carries this much higher than picker i-1 (keeps boxes apart)"
+    )
+
+
+class CameraConfig(_Frozen):
+    """The fixed camera of the image observation (rendered offscreen on CPU)."""
+
+    width: int = Field(32, ge=1)
+    height: int = Field(32, ge=1)
+    render: bool = Field(True, description="False leaves the image observation out")
+    lookat: Vec3 = (0.0, 0.0, 0.0)
+    distance: float = Field(1.2, gt=0)
+    azimuth_deg: float = Field(90.0, description="direction of view: 0 looks along +x, 90 along +y")
+    elevation_deg: float = Field(-60.0, description="negative looks down")
+    fovy_deg: float = Field(45.0, gt=0, lt=180)
+
+
+class ClothConfig(_Frozen):
+    """A square MuJoCo flexcomp grid cloth."""
+
+    resolution: int = Field(16, ge=2, description="particles per side (the paper: 80)")
+    size: float = Field(0.4, gt=0, description="m, side length")
+    mass: float = Field(0.1, gt=0, description="kg, whole cloth")
+    friction: float = Field(0.8, ge=0, description="sliding friction against everything")
+    stretch_timeconst: float = Field(
+        0.02, gt=0, description="s, solref time constant of the edge equalities: smaller is stiffer (>= 2 dt)"
+    )
+    stretch_solimp: tuple[float, float, float] = Field(
+        (0.99, 0.999, 0.001), description="solimp of the edge equalities; the default (0.9, 0.95) lets a lifted cloth stretch ~50%"
+    )
+    edge_damping: float = Field(0.01, ge=0, description="passive damping along the edges")
+    radius: float = Field(0.004, gt=0, description="m, particle collision radius (half thickness)")
+    rgba: RGBA = (0.95, 0.55, 0.2, 1.0)
+
+
+class _TaskBase(_Frozen):
+    horizon: int = Field(3, ge=1, description="pick-and-place actions per episode (student 3, teacher 1)")
+    physics: PhysicsConfig = PhysicsConfig()
+    pickers: PickerConfig = PickerConfig()
+    camera: CameraConfig = CameraConfig()
+    ground_friction: float = Field(0.8, ge=0)
+    ground_rgba: RGBA = (0.35, 0.4, 0.45, 1.0)
+
+
+class ClothFoldConfig(_TaskBase):
+    """Fold a flat square cloth in half along its centre line (between grid columns).
+
+    The cloth's left half (grid columns ix < n/2) should land on the right half; the right half
+    should stay where it started.
+    """
+
+    task: Literal["cloth_fold"] = "cloth_fold"
+    cloth: ClothConfig = ClothConfig()
+    action_bounds: Bounds = Bounds(low=(-0.5, -0.5, 0.0), high=(0.5, 0.5, 0.4))
+    rotation_deg: float = Field(45.0, ge=0, description="variants rotate the cloth uniformly in ±this")
+    translation: float = Field(0.0, ge=0, description="m, variants shift the cloth uniformly in ±this on x and y")
+    fixed_half_penalty: float = Field(1.2, ge=0, description="weight on the fixed half moving (the paper: 1.2)")
+    place_height: float = Field(0.01, ge=0, description="m, the scripts place corners this high")
+    camera: CameraConfig = CameraConfig(lookat=(0.0, 0.0, 0.0), distance=1.0, elevation_deg=-70.0)
+
+
+class PlankConfig(_Frozen):
+    """The drying rack: a static bar along y, raised above the ground (no legs).
+
+    ``shape="capsule"`` is a round rail of diameter ``thickness`` (``height`` unused); ``"box"``
+    is a plank ``thickness`` × ``height``. Either must be thicker than the cloth's particle
+    spacing, or the cloth can slip through between particles.
+    """
+
+    shape: Literal["box", "capsule"] = "capsule"
+    x: float = Field(0.0, description="m, centre of the bar along x")
+    top: float = Field(0.3, gt=0, description="m, height of the bar's top face")
+    thickness: float = Field(0.05, gt=0, description="m, across the bar (x); the rail's diameter")
+    height: float = Field(0.05, gt=0, description="m, vertical size of a box plank")
+    length: float = Field(1.0, gt=0, description="m, along y")
+    friction: float = Field(
+        0.5, ge=0, description="the rail's friction wins over the cloth's (geom priority); at 1.0 the cloth sticks and tears"
+    )
+    rgba: RGBA = (0.55, 0.35, 0.2, 1.0)
+
+
+class DryClothConfig(_TaskBase):
+    """Pick a cloth up from the ground and hang it over a plank, spread along the plank."""
+
+    task: Literal["dry_cloth"] = "dry_cloth"
+    cloth: ClothConfig = ClothConfig()
+    plank: PlankConfig = PlankConfig()
+    action_bounds: Bounds = Bounds(low=(-0.6, -0.5, 0.0), high=(0.4, 0.5, 0.6))
+    rotation_deg: float = Field(45.0, ge=0, description="variants rotate the cloth uniformly in ±this")
+    cloth_x_range: tuple[float, float] = Field(
+        (-0.3, -0.15), description="m, variants place the cloth centre's x in this range (plank at plank.x)"
+    )
+    cloth_y_range: tuple[float, float] = (-0.1, 0.1)
+    ground_clearance: float = Field(
+        0.02, ge=0, description="m, a particle counts as hanging only above this height (plus its radius)"
+    )
+    support_tolerance: float = Field(
+        0.01, ge=0, description="m; the cloth rests on the plank when a particle is this close to its surface"
+    )
+    random_place_bounds: Bounds = Field(
+        Bounds(low=(-0.15, -0.3, 0.1), high=(0.15, 0.3, 0.45)),
+        description="random-action policy places within this box (near the plank)",
+    )
+    hang_depth: float = Field(
+        0.5, gt=0, le=1, description="scripts hang this fraction of the cloth on the far side"
+    )
+    hang_separation: float = Field(
+        0.9, gt=0, le=1, description="scripts hold the two corners this fraction of the side apart (taut at 1 stretches the edge)"
+    )
+    far_offset: float = Field(0.04, ge=0, description="m past the plank's far face where scripts place")
+    spread_weight: float = Field(
+        0.2, ge=0, le=1, description="performance = (1 - w) * hanging fraction + w * spread along the plank"
+    )
+    camera: CameraConfig = CameraConfig(lookat=(-0.1, 0.0, 0.12), distance=1.1, azimuth_deg=60.0, elevation_deg=-35.0)
+
+
+class BoxConfig(_Frozen):
+    size: float = Field(0.05, gt=0, lt=0.08, description="m, cube side (a Panda gripper opens to 8 cm)")
+    mass: float = Field(0.1, gt=0)
+    friction: float = Field(0.8, ge=0)
+    rgbas: tuple[RGBA, RGBA, RGBA] = ((0.85, 0.2, 0.2, 1.0), (0.2, 0.75, 0.25, 1.0), (0.2, 0.35, 0.85, 1.0))
+
+
+class RobotBaseConfig(_Frozen):
+    """Where a Franka Panda's base sits in the task frame (for the deploy mapping)."""
+
+    position: Vec3 = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    reach_min: float = Field(0.3, gt=0, description="m, closest comfortable reach from the base")
+    reach_max: float = Field(0.75, gt=0, description="m, farthest comfortable reach from the base")
+
+
+class ThreeBoxesConfig(_TaskBase):
+    """Three boxes on a line (the task frame's x axis at y = 0) to move to their goals.
+
+    The Panda base sits at ``robot_base`` (default: the task-frame origin, facing +x), so the line
+    from ``line_start`` to ``line_end`` lies 0.3–0.75 m in front of it.
+    """
+
+    task: Literal["three_boxes"] = "three_boxes"
+    boxes: BoxConfig = BoxConfig()
+    robot_base: RobotBaseConfig = RobotBaseConfig()
+    line_start: float = Field(0.3, description="m, x of the line's near end")
+    line_end: float = Field(0.75, description="m, x of the line's far end")
+    goals: tuple[float, float, float] = Field((0.36, 0.525, 0.69), description="m, goal x of boxes 0, 1, 2")
+    min_start_goal_distance: float = Field(0.08, ge=0, description="m, variants start each box this far from its goal")
+    min_box_gap: float = Field(0.02, ge=0, description="m of free space between boxes at the start")
+    action_bounds: Bounds = Bounds(low=(0.25, -0.15, 0.0), high=(0.8, 0.15, 0.2))
+    place_clearance: float = Field(0.002, ge=0, description="m, scripts release a box this far above the table")
+    pickers: PickerConfig = PickerConfig(grasp_radius=0.05, lift_height=0.08, lift_stagger=0.07, home=(0.5, 0.0, 0.3))
+    camera: CameraConfig = CameraConfig(lookat=(0.525, 0.0, 0.02), distance=0.55, elevation_deg=-35.0)
+
+    @model_validator(mode="after")
+    def _within_reach(self) -> ThreeBoxesConfig:
+        lo = self.robot_base.reach_min - 1e-9
+        hi = self.robot_base.reach_max + 1e-9
+        base_x = self.robot_base.position[0]
+        for x in (self.line_start, self.line_end, *self.goals):
+            if not lo <= x - base_x <= hi:
+                raise ValueError(f"x={x} is outside the Panda's reach [{lo}, {hi}] from its base")
+        if not self.line_start < self.line_end:
+            raise ValueError("line_start must be below line_end")
+        return self
+
+
+TaskConfig = Annotated[Union[ClothFoldConfig, DryClothConfig, ThreeBoxesConfig], Field(discriminator="task")]
+
+_TASK_ADAPTER: TypeAdapter[Any] = TypeAdapter(TaskConfig)
+
+TASK_NAMES = ("cloth_fold", "dry_cloth", "three_boxes")
+
+
+_TASK_MODELS = {"cloth_fold": ClothFoldConfig, "dry_cloth": DryClothConfig, "three_boxes": ThreeBoxesConfig}
+
+
+def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def parse_task_config(data: dict[str, Any]) -> ClothFoldConfig | DryClothConfig | ThreeBoxesConfig:
+    """Validate a plain dict (``task`` picks the model) into a task config.
+
+    Nested dicts merge into the task's own defaults, so ``{"task": "three_boxes", "pickers":
+    {"speed": 0.5}}`` keeps ThreeBoxes' grasp radius, lift stagger and home.
+    """
+    model = _TASK_MODELS.get(data.get("task")) if isinstance(data, dict) else None
+    if model is None:
+        return _TASK_ADAPTER.validate_python(data)  # reports the bad or missing task name
+    known = {k: v for k, v in model().model_dump().items() if k in data and isinstance(data[k], dict)}
+    return model.model_validate(_deep_merge(known, data))
+
+
+def default_task_config(task: str, **overrides: Any) -> ClothFoldConfig | DryClothConfig | ThreeBoxesConfig:
+    """The default config of ``task`` with fields overridden (nested dicts merge into the defaults)."""
+    return parse_task_config({"task": task, **overrides})

@@ -1,0 +1,66 @@
+"""Measure the normalized performance of the scripted teachers, the one-picker demos and random
+actions on each task (mean ± std over a few variants), like the paper's dataset table.
+
+    .venv/bin/python -m workers.sim.measure --episodes 5 --resolution 16
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from workers.sim.config import default_task_config
+from workers.sim.env import make_env
+from workers.sim.policies import TEACHER_PICKERS, one_picker_policy, random_action, run_episode, teacher_policy
+from workers.sim.variants import VariantSampler
+
+ONE_PICKER_HORIZON = 3
+TEACHER_HORIZON = 1
+
+
+def measure(task: str, which: str, episodes: int, resolution: int, seed: int, overrides: dict) -> dict:
+    extra = dict(overrides)
+    if task != "three_boxes":
+        extra["cloth"] = {**extra.get("cloth", {}), "resolution": resolution}
+    if which == "teacher":
+        cfg = default_task_config(task, horizon=TEACHER_HORIZON, **extra)
+        env, policy = make_env(cfg, TEACHER_PICKERS[task]), None
+    else:
+        cfg = default_task_config(task, horizon=ONE_PICKER_HORIZON, **extra)
+        env = make_env(cfg, 1)
+    sampler = VariantSampler(cfg, seed)
+    rng = np.random.default_rng(seed)
+    scores, walls = [], []
+    for i in range(episodes):
+        policy = teacher_policy(task) if which == "teacher" else one_picker_policy(task) if which == "demo1p" else random_action
+        t0 = time.perf_counter()
+        ep = run_episode(env, policy, sampler(i), rng)
+        walls.append((time.perf_counter() - t0) / len(ep.actions))
+        scores.append(ep.final_normalized)
+    env.close()
+    s = np.array(scores)
+    return {"task": task, "policy": which, "mean": s.mean(), "std": s.std(), "min": s.min(), "wall_per_action": float(np.mean(walls))}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=5)
+    ap.add_argument("--resolution", type=int, default=16)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tasks", nargs="*", default=["cloth_fold", "dry_cloth", "three_boxes"])
+    ap.add_argument("--policies", nargs="*", default=["teacher", "demo1p", "random"])
+    ap.add_argument("--override", default="{}", help='JSON merged into every task config, e.g. \'{"pickers": {"speed": 0.5}}\'')
+    args = ap.parse_args(argv)
+    print(f"| task | policy | p̂ mean ± std | min | s / action |  ({args.episodes} variants, seed {args.seed}, cloth {args.resolution}×{args.resolution})")
+    print("| --- | --- | --- | --- | --- |")
+    for task in args.tasks:
+        for which in args.policies:
+            r = measure(task, which, args.episodes, args.resolution, args.seed, json.loads(args.override))
+            print(f"| {task} | {which} | {r['mean']:.3f} ± {r['std']:.3f} | {r['min']:.3f} | {r['wall_per_action']:.3f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

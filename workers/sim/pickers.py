@@ -1,0 +1,158 @@
+"""One pick-and-place action of k pickers at once, simulated.
+
+Sequence, all pickers in step: approach above the pick point and descend onto it; grasp the
+nearest graspable (cloth particle or box) within the grasp radius; lift to the carry height;
+carry over the place point; descend onto it; release; settle. A picker that grasped nothing
+moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
+the world is left exactly as it was (no physics step is taken).
+
+Approach and descent are kinematic: the pickers have no collision geometry and hold nothing yet,
+and the world is at rest after the previous action's settle, so simulating them would only
+spend time. Lift, carry and descent with a load are simulated at the configured picker speed.
+The grasp is a ``connect`` equality from the picker's mocap body to the grasped body, retargeted
+at run time; the picker snaps onto the grasped body's origin so the constraint starts satisfied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import mujoco
+import numpy as np
+
+from workers.sim.config import PickerConfig
+from workers.sim.physics import SimPhysics
+
+
+class Graspables(Protocol):
+    """What a task offers the pickers."""
+
+    def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (M, 3) and body ids (M,) of what can be grasped."""
+
+    def max_speed(self, physics: SimPhysics) -> float:
+        """The fastest moving graspable's speed, m/s (for settling)."""
+
+    def carry_floor(self, starts: np.ndarray, places: np.ndarray) -> np.ndarray:
+        """Per picker, the height its carry must clear going from start to place (the top of an
+        obstacle its path crosses; 0 for none)."""
+
+
+@dataclass(frozen=True)
+class PickPlaceResult:
+    grasped: tuple[int | None, ...]  # per picker, index into the grasp candidates (None: nothing)
+    moving_steps: int  # physics steps while carrying
+    settle_steps: int  # physics steps while settling
+
+    @property
+    def physics_steps(self) -> int:
+        return self.moving_steps + self.settle_steps
+
+
+def choose_grasps(candidates: np.ndarray, picks: np.ndarray, radius: float) -> list[int | None]:
+    """For each pick point, the nearest candidate within ``radius`` (None when none)."""
+    out: list[int | None] = []
+    for p in picks:
+        if len(candidates) == 0:
+            out.append(None)
+            continue
+        dist = np.linalg.norm(candidates - p, axis=1)
+        j = int(np.argmin(dist))
+        out.append(j if dist[j] <= radius else None)
+    return out
+
+
+def carry_waypoints(
+    starts: np.ndarray, places: np.ndarray, lift: float, floor: np.ndarray | float = 0.0, stagger: float = 0.0
+) -> list[np.ndarray]:
+    """Waypoints (each (k, 3)): start, lifted, above the place point, place point.
+
+    Picker i carries at max(its start, its place, its floor) + lift + i * stagger.
+    """
+    carry_z = np.maximum(np.maximum(starts[:, 2], places[:, 2]), floor) + lift
+    carry_z = carry_z + stagger * np.arange(len(starts))
+    lifted = starts.copy()
+    lifted[:, 2] = carry_z
+    above = places.copy()
+    above[:, 2] = carry_z
+    return [starts, lifted, above, places.copy()]
+
+
+class PickAndPlace:
+    """Runs pick-and-place actions on a physics with the task's graspables."""
+
+    def __init__(self, cfg: PickerConfig, graspables: Graspables):
+        self.cfg = cfg
+        self.graspables = graspables
+        #: Called after every physics step while the pickers carry (e.g. to record or check the
+        #: motion); particle positions need ``mj_forward`` first.
+        self.on_step: Callable[[SimPhysics], None] | None = None
+
+    def __call__(self, physics: SimPhysics, picks: np.ndarray, places: np.ndarray) -> PickPlaceResult:
+        picks = np.asarray(picks, dtype=float).reshape(-1, 3)
+        places = np.asarray(places, dtype=float).reshape(-1, 3)
+        k = physics.num_pickers
+        assert picks.shape == (k, 3) and places.shape == (k, 3), (picks.shape, places.shape, k)
+
+        positions, bodies = self.graspables.grasp_candidates(physics)
+        grasped = choose_grasps(positions, picks, self.cfg.grasp_radius)
+        held = np.array([g is not None for g in grasped])
+        if not held.any():
+            physics.set_picker_positions(places)
+            mujoco.mj_forward(physics.m, physics.d)
+            return PickPlaceResult(tuple(grasped), 0, 0)
+
+        starts = picks.copy()
+        for i, g in enumerate(grasped):
+            if g is not None:
+                starts[i] = positions[g]
+        physics.set_picker_positions(starts)
+        for i, g in enumerate(grasped):
+            if g is not None:
+                physics.attach(i, int(bodies[g]))
+        mujoco.mj_forward(physics.m, physics.d)
+
+        waypoints = carry_waypoints(
+            starts,
+            places,
+            self.cfg.lift_height,
+            self.graspables.carry_floor(starts, places),
+            self.cfg.lift_stagger,
+        )
+        moving = 0
+        for a, b in zip(waypoints[:-1], waypoints[1:]):
+            moving += self._move(physics, a, b, held)
+        physics.release_all()
+        settle = self._settle(physics)
+        mujoco.mj_forward(physics.m, physics.d)
+        return PickPlaceResult(tuple(grasped), moving, settle)
+
+    def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray) -> int:
+        """Move every picker from a to b in the same time, set by the longest loaded path."""
+        length = float(np.max(np.linalg.norm((b - a)[held], axis=1)))
+        steps = math.ceil(length / (self.cfg.speed * physics.dt) - 1e-9)
+        smooth = self.cfg.motion_profile == "smooth"
+        for s in range(1, steps + 1):
+            u = s / steps
+            if smooth:
+                u = u * u * (3.0 - 2.0 * u)
+            physics.set_picker_positions(a + (b - a) * u)
+            mujoco.mj_step(physics.m, physics.d)
+            if self.on_step is not None:
+                self.on_step(physics)
+        physics.set_picker_positions(b)  # pickers whose own path was empty still end at b
+        return steps
+
+    def _settle(self, physics: SimPhysics) -> int:
+        max_steps = math.ceil(self.cfg.settle_time_max / physics.dt - 1e-9)
+        every = self.cfg.settle_check_every
+        done = 0
+        while done < max_steps:
+            n = min(every, max_steps - done)
+            mujoco.mj_step(physics.m, physics.d, n)
+            done += n
+            if self.graspables.max_speed(physics) < self.cfg.settle_speed:
+                break
+        return done

@@ -1,0 +1,105 @@
+"""The task side (dm_control's split): what a pick-and-place task adds to its physics.
+
+A task builds its world's MJCF, puts a variant into the physics at the start of an episode,
+runs one pick-and-place per action (``before_step``), and reads observations and its
+performance metric (the reward) from the physics. Subclasses fill in the task-specific parts.
+"""
+
+from __future__ import annotations
+
+import collections
+from abc import abstractmethod
+
+import numpy as np
+from dm_control.rl import control
+from dm_env import specs
+
+from workers.sim.action_space import PickPlaceActionSpace
+from workers.sim.metrics import normalized_performance
+from workers.sim.physics import SimPhysics
+from workers.sim.pickers import PickAndPlace, PickPlaceResult
+from workers.sim.variants import TaskVariant, default_variant
+
+
+class PickPlaceTask(control.Task):
+    #: The best performance the task can reach.
+    p_opt: float = 0.0
+
+    def __init__(self, cfg, num_pickers: int):
+        self.cfg = cfg
+        self.num_pickers = int(num_pickers)
+        self.action_space = PickPlaceActionSpace(cfg.action_bounds, self.num_pickers)
+        self.pick_and_place = PickAndPlace(cfg.pickers, self)
+        self.variant: TaskVariant = default_variant(cfg)
+        self.last_result: PickPlaceResult | None = None
+        self.initial_performance: float = 0.0
+
+    # ------------------------------------------------------------------ to implement
+    @abstractmethod
+    def build_xml(self) -> str:
+        """The MJCF of this task's world with ``num_pickers`` pickers."""
+
+    @abstractmethod
+    def apply_variant(self, physics: SimPhysics, variant: TaskVariant) -> None:
+        """Put the variant's initial conditions into a freshly reset physics."""
+
+    @abstractmethod
+    def objects(self, physics: SimPhysics) -> np.ndarray:
+        """Positions (N, 3) of what the task manipulates: cloth particles or box centres."""
+
+    @abstractmethod
+    def key_points(self, physics: SimPhysics) -> np.ndarray:
+        """The low-dimensional state's object part (M, 3): cloth corners or box centres."""
+
+    @abstractmethod
+    def performance(self, physics: SimPhysics) -> float:
+        """The task's performance metric p(s) of the current state."""
+
+    # Graspables, for the pickers.
+    @abstractmethod
+    def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @abstractmethod
+    def max_speed(self, physics: SimPhysics) -> float: ...
+
+    def carry_floor(self, starts: np.ndarray, places: np.ndarray) -> np.ndarray:
+        """No obstacles: nothing to clear."""
+        return np.zeros(len(starts))
+
+    def on_episode_start(self, physics: SimPhysics) -> None:
+        """Hook after the variant is in place (e.g. remember the start state)."""
+
+    # ------------------------------------------------------------------ dm_control Task API
+    def set_variant(self, variant: TaskVariant) -> None:
+        if variant.task != self.cfg.task:
+            raise ValueError(f"variant of task {variant.task!r} given to {self.cfg.task!r}")
+        self.variant = variant
+
+    def initialize_episode(self, physics: SimPhysics) -> None:
+        physics.reset_state()
+        self.apply_variant(physics, self.variant)
+        physics.forward()
+        self.last_result = None
+        self.on_episode_start(physics)
+        self.initial_performance = self.performance(physics)
+
+    def before_step(self, action, physics: SimPhysics) -> None:
+        picks, places = self.action_space.decode(action)
+        self.last_result = self.pick_and_place(physics, picks, places)
+
+    def action_spec(self, physics: SimPhysics) -> specs.BoundedArray:
+        return self.action_space.spec()
+
+    def get_observation(self, physics: SimPhysics) -> collections.OrderedDict:
+        pickers = physics.picker_positions()
+        obs = collections.OrderedDict()
+        obs["particles"] = self.objects(physics)
+        obs["pickers"] = pickers
+        obs["state"] = np.concatenate([self.key_points(physics).ravel(), pickers.ravel()])
+        return obs
+
+    def get_reward(self, physics: SimPhysics) -> float:
+        return self.performance(physics)
+
+    def normalized_performance(self, physics: SimPhysics) -> float:
+        return normalized_performance(self.performance(physics), self.initial_performance, self.p_opt)
