@@ -10,7 +10,7 @@ cd "$(dirname "$0")/.."
 
 VENV=${MAIL_VENV:-.venv}
 CONSTRAINTS=${MAIL_CONSTRAINTS-constraints/cpu.txt}
-DEBIAN_PACKAGES=(libegl1 libgl1 libgl1-mesa-dri libosmesa6 libglfw3 ffmpeg)
+DEBIAN_PACKAGES=(libegl1 libegl-mesa0 libopengl0 libgl1 libgl1-mesa-dri libosmesa6)
 
 missing=()
 if command -v dpkg >/dev/null 2>&1; then

@@ -240,6 +240,8 @@ def test_cli_submit_status_cancel_against_a_served_orchestrator(tmp_path, orches
     assert main(["status", run_id, "--connect", bus.endpoint, "--json"]) == 0
     status = json.loads(capsys.readouterr().out)
     assert status[0]["status"] == "succeeded" and status[0]["stages"][0]["metrics"]["n"] == 6
+    assert main(["watch", run_id, "--connect", bus.endpoint]) == 0
+    assert "MAIL run summary" in capsys.readouterr().out
     assert main(["cancel", run_id, "--connect", bus.endpoint]) == 1  # already finished
     assert main(["submit", path, "stages.count.items=zero", "--connect", bus.endpoint]) == 2
     assert "stages.count.items" in capsys.readouterr().err
