@@ -23,7 +23,6 @@ from orchestrator.bus.messages import (
     LeaseReply,
     LeaseRequest,
     Message,
-    Progress,
     ResultReport,
     RunEvent,
     SubmitReply,
@@ -77,7 +76,6 @@ class Orchestrator:
         self._parked: list[_Parked] = []
         self._cv = threading.Condition()
         self._stop = threading.Event()
-        self._latest_progress: dict[tuple[str, str, str], Progress] = {}
         self._session = None
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
@@ -94,9 +92,8 @@ class Orchestrator:
             self._session.declare_queryable(k.runs, self._guard(self._on_runs)),
             self._session.declare_queryable(k.runs_any, self._guard(self._on_run_status)),
             self._session.declare_queryable(k.cancel_any, self._guard(self._on_cancel)),
-            self._session.declare_queryable(k.lease, self._guard(self._on_lease, reply_now=False)),
+            self._session.declare_queryable(k.lease, self._guard(self._on_lease)),
             self._session.declare_queryable(k.result_any, self._guard(self._on_result)),
-            self._session.declare_subscriber(f"{s.prefix}/run/*/progress/**", self._on_progress),
         ]
         self._threads = [threading.Thread(target=self._dispatch_loop, name="lease-dispatch", daemon=True),
                          threading.Thread(target=self._recover_after_grace, name="recovery", daemon=True)]
@@ -137,7 +134,7 @@ class Orchestrator:
 
     # -- callbacks -----------------------------------------------------------------------------
 
-    def _guard(self, handler, reply_now: bool = True):
+    def _guard(self, handler):
         """Whatever a handler raises is answered as an error reply and logged, never propagated
         into zenoh's callback thread."""
 
@@ -220,14 +217,6 @@ class Orchestrator:
             self._parked.append(_Parked(query, req, time.monotonic() + self.settings.lease_park_s))
             self._cv.notify_all()
 
-    def _on_progress(self, sample) -> None:
-        try:
-            p = Progress.decode(sample.payload.to_bytes())
-        except BadMessage as e:
-            log.warning("ignored malformed progress on %s: %s", sample.key_expr, e)
-            return
-        self._latest_progress[(p.run_id, p.stage, p.shard)] = p
-
     # -- parked leases -------------------------------------------------------------------------
 
     def _wake(self) -> None:
@@ -292,7 +281,9 @@ def _reply(query, message: Message) -> None:
 
 
 def _reply_err(query, text: str) -> None:
+    """Also called after a handler failed half-way, when the query may already be answered."""
     try:
         query.reply_err(Ack(ok=False, message=text).encode())
-    finally:
         query.drop()
+    except Exception:
+        log.debug("could not send error reply %r (query already answered)", text)

@@ -101,14 +101,16 @@ class Worker:
                           version=orchestrator.__version__, kinds=self.kinds, code_versions=self.code_versions,
                           slots=s.slots, started=time.time())
 
+        info_key = self.keys.worker_info(self.worker_id)
+
         def on_info(query):
-            try:
-                query.reply(query.key_expr, info.encode())
+            try:  # answer on our own key: replies to a wildcard query are consolidated by key
+                query.reply(info_key, info.encode())
             finally:
                 query.drop()
 
         self._entities = [
-            self._session.declare_queryable(self.keys.worker_info(self.worker_id), on_info),
+            self._session.declare_queryable(info_key, on_info),
             self._session.liveliness().declare_token(self.keys.worker(self.worker_id)),
         ]
         self._threads = [threading.Thread(target=self._slot_loop, args=(i,), name=f"slot-{i}", daemon=True)

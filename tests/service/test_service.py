@@ -10,8 +10,9 @@ import sqlite3
 import textwrap
 
 import pytest
+import zenoh
 
-from orchestrator.bus.messages import Ack, LeaseReply, Progress, SubmitReply
+from orchestrator.bus.messages import Ack, LeaseReply, LogLine, Progress, SubmitReply, WorkerInfo
 from orchestrator.bus.session import open_session
 from orchestrator.client import Client
 
@@ -50,11 +51,23 @@ def report(artifacts, run_id):
 def test_sharded_run_on_two_workers_completes_and_merges(tmp_path, orchestrator, bus):
     bus.worker()
     bus.worker()
+
+    def two_infos():
+        replies = bus.session.get("mail/worker/*/info", target=zenoh.QueryTarget.ALL, timeout=2)
+        infos = [WorkerInfo.decode(r.ok.payload.to_bytes()) for r in replies if r.ok]
+        return infos if len(infos) == 2 else None
+
+    infos = wait_for(two_infos, 30, what="both workers' info")
+    assert all("svctest_count" in i.kinds and i.slots == 1 and i.pid > 0 for i in infos)
+    logs: list[LogLine] = []
+    sub = bus.session.declare_subscriber("mail/run/*/log/*", lambda s: logs.append(LogLine.decode(s.payload.to_bytes())))
     reply = bus.client.submit(two_stage(tmp_path, seconds_per_item=0.1))
     assert reply.ok, reply.error
     (run_id,) = reply.run_ids
     status = bus.client.wait([run_id], timeout_s=60)[run_id]
+    sub.undeclare()
     assert status.status == "succeeded"
+    assert any(line.stage == "total" and f"total is {SQUARES_8}" in line.message for line in logs)
     rep = report(bus.artifacts, run_id)
     assert rep["status"] == "succeeded"
     assert rep["stages"]["count"]["metrics"] == {"n": 8, "sum": SQUARES_8}

@@ -1,0 +1,13 @@
+# ClothFold, 2 -> 1 at CPU scale (16x16 cloth): a two-picker teacher folds in one step; the
+# student has one picker and three steps.
+name: cloth_fold
+description: MAIL on ClothFold, teacher with 2 pickers, student with 1 (CPU scale)
+seed: 0
+env:
+  task: cloth_fold
+  horizon: 3
+  cloth: {resolution: 16}
+stages:
+  teacher_demos: {episodes: 10, episodes_per_shard: 5}
+  random_data: {episodes: 100, episodes_per_shard: 25, variant_offset: 1000}
+  demo1p: {episodes: 10, episodes_per_shard: 5}
