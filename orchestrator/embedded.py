@@ -74,9 +74,10 @@ def run_embedded(
                         console.print("[red]every worker process exited; see the worker logs[/red]")
                         break
                     stop.wait(0.2)
+            unfinished = [r for r in run_ids if orch.scheduler.run_status(r).status == "running"]
+            for r in unfinished:  # nobody is left to finish them: do not leave them for a later `run`
+                orch.scheduler.cancel(r)
             if interrupted:
-                for r in run_ids:
-                    orch.scheduler.cancel(r)
                 console.print("[yellow]interrupted: runs cancelled[/yellow]")
             statuses = [orch.scheduler.run_status(r) for r in run_ids]
             _stop_workers(procs)

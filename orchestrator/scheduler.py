@@ -33,7 +33,7 @@ from orchestrator.bus.messages import (
 )
 from orchestrator.plan import PlanError, StageNode, make_plan
 from orchestrator.report import write_report
-from orchestrator.store.artifacts import ArtifactStore, run_key, shard_key, stage_key
+from orchestrator.store.artifacts import ArtifactStore, run_key, shard_key, shards_key, stage_key
 from orchestrator.store.state import StateDB, dumps, loads
 from workers.stages import registry
 from workers.stages.base import Upstream
@@ -378,6 +378,9 @@ class Scheduler:
             return [], True
         c.execute("UPDATE computations SET status='succeeded', metrics_json=?, finished=? WHERE comp_id=?",
                   (dumps(metrics), now, comp["comp_id"]))
+        if job["role"] == "merge":  # the merged output is complete: its shards are only garbage now
+            key = shards_key(comp["kind"], comp["fingerprint"])
+            self.db.after_commit(lambda: self.store.remove(key))
         affected = []
         for rs in self.db.query("SELECT run_id, name, cached FROM run_stages WHERE comp_id=? AND status='running'",
                                 (comp["comp_id"],)):

@@ -39,8 +39,12 @@ def stage_key(kind: str, fingerprint: str) -> str:
     return safe_key(f"stages/{kind}-{fingerprint}")
 
 
+def shards_key(kind: str, fingerprint: str) -> str:
+    return safe_key(f"stages/{kind}-{fingerprint}.shards")
+
+
 def shard_key(kind: str, fingerprint: str, index: int) -> str:
-    return safe_key(f"stages/{kind}-{fingerprint}.shards/{index:05d}")
+    return safe_key(f"{shards_key(kind, fingerprint)}/{index:05d}")
 
 
 def run_key(run_id: str) -> str:
@@ -183,6 +187,16 @@ class ArtifactStore:
                 return f.read()
         except FileNotFoundError:
             return None
+
+    def remove(self, key: str) -> None:
+        """Delete an output (e.g. the shards of a merged stage); absent is fine."""
+        key = safe_key(key)
+        if self.is_local:
+            shutil.rmtree(self._local / key, ignore_errors=True)
+        else:
+            if self._fs.exists(self._remote_path(key)):
+                self._fs.rm(self._remote_path(key), recursive=True)
+            shutil.rmtree(self._local / key, ignore_errors=True)
 
     def local_root(self) -> Path:
         """The local directory (the root itself, or the cache of a remote store)."""

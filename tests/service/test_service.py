@@ -79,6 +79,7 @@ def test_sharded_run_on_two_workers_completes_and_merges(tmp_path, orchestrator,
     count_dir = bus.artifacts / rep["stages"]["count"]["artifact"]
     assert json.loads((count_dir / "values.json").read_text()) == [i * i for i in range(8)]
     assert (count_dir / "_COMPLETE.json").is_file()
+    wait_for(lambda: not count_dir.with_name(count_dir.name + ".shards").exists(), 10, what="merged shards removed")
     assert (bus.artifacts / "runs" / run_id / "config.yaml").read_text().startswith("name: svc") or \
         "svctest_count" in (bus.artifacts / "runs" / run_id / "config.yaml").read_text()
     assert "| count | svctest_count | succeeded |" in (bus.artifacts / "runs" / run_id / "report.md").read_text()
