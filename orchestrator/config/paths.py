@@ -38,12 +38,18 @@ def strip(tp: Any) -> Any:
 
 
 def members(tp: Any) -> tuple[list[Any], bool]:
-    """Union members other than None, and whether None is allowed."""
+    """Union members other than None (nested unions flattened, e.g. an optional discriminated
+    union), and whether None is allowed."""
     tp = strip(tp)
-    if get_origin(tp) in _UNIONS:
-        args = [strip(a) for a in get_args(tp)]
-        return [a for a in args if a is not type(None)], type(None) in args
-    return [tp], False
+    if get_origin(tp) not in _UNIONS:
+        return [tp], False
+    out: list[Any] = []
+    nullable = False
+    for arg in get_args(tp):
+        inner, none = members(arg)
+        nullable = nullable or none or strip(arg) is type(None)
+        out.extend(a for a in inner if a is not type(None))
+    return out, nullable
 
 
 def is_text(tp: Any) -> bool:

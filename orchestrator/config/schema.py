@@ -13,7 +13,8 @@ from functools import lru_cache
 from typing import Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Discriminator, Field,
-                      StringConstraints, WithJsonSchema, create_model, model_validator)
+                      StringConstraints, TypeAdapter, ValidationError, WithJsonSchema, create_model,
+                      model_validator)
 
 from workers.stages import registry
 from workers.stages.base import Stage, StageConfig
@@ -92,13 +93,14 @@ class Experiment(BaseModel):
     @classmethod
     def _default_kinds(cls, data: Any) -> Any:
         if isinstance(data, dict) and isinstance(data.get("stages"), dict):
+            shared_env = data.get("env")
             stages = {}
             for name, block in data["stages"].items():
                 if block is None:  # `random_data:` alone means "all defaults"
                     block = {}
                 if isinstance(block, dict) and "kind" not in block:
                     block = {**block, "kind": name}
-                stages[name] = _with_shared_env(block, data.get("env"), cls.kinds)
+                stages[name] = _with_shared_env(block, shared_env, cls.kinds)
             data = {**data, "stages": stages}
         return data
 
@@ -157,6 +159,17 @@ class Experiment(BaseModel):
         return order
 
 
+_ENV = TypeAdapter(EnvConfig)
+
+
+def _valid_env(env: Any) -> bool:
+    try:
+        _ENV.validate_python(env)
+    except (ValidationError, TypeError, ValueError):
+        return False
+    return True
+
+
 def _with_shared_env(block: Any, env: Any, kinds: dict[str, type[Stage]]) -> Any:
     """A stage whose config has an `env` field starts from the experiment's `env:`; the block's
     own `env` entries win. A block naming another task keeps its own env untouched."""
@@ -166,6 +179,11 @@ def _with_shared_env(block: Any, env: Any, kinds: dict[str, type[Stage]]) -> Any
     if stage is None or "env" not in stage.Config.model_fields:
         return block
     own = block.get("env")
+    if not _valid_env(env):
+        # The mistake is reported once, at `env`; the block keeps only what it says itself.
+        if isinstance(own, dict) and "task" not in own and isinstance(env.get("task"), str):
+            return {**block, "env": {**own, "task": env["task"]}}
+        return block
     if own is None:
         return {**block, "env": env}
     if not isinstance(own, dict) or own.get("task", env.get("task")) != env.get("task"):
