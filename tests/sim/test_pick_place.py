@@ -68,3 +68,45 @@ def test_one_empty_picker_does_not_disturb_the_other(make_small_env):
     assert env.last_pick_place.grasped == (0, None)
     after = env.task.objects(env.physics)
     assert np.linalg.norm(after[0] - goal) < 0.01 and np.allclose(after[1:], boxes[1:], atol=1e-3)
+
+
+class _Speeds:
+    """Graspables stub with fixed speeds (only what settling reads)."""
+
+    def __init__(self, speeds):
+        self._speeds = np.asarray(speeds, dtype=float)
+
+    def speeds(self, physics):
+        return self._speeds
+
+
+def test_settle_quantile_ignores_a_few_jittering_particles():
+    from workers.sim.config import PickerConfig
+    from workers.sim.pickers import PickAndPlace
+
+    speeds = np.r_[np.full(95, 0.001), np.full(5, 0.5)]  # 5 % of the particles still jitter
+    assert PickAndPlace(PickerConfig(settle_quantile=0.9, settle_speed=0.05), _Speeds(speeds))._settled(None)
+    assert not PickAndPlace(PickerConfig(settle_quantile=1.0, settle_speed=0.05), _Speeds(speeds))._settled(None)
+    assert not PickAndPlace(PickerConfig(settle_quantile=0.9, settle_speed=0.05), _Speeds(speeds * 100))._settled(None)
+
+
+def test_cloth_drag_decays_a_free_particles_velocity(make_small_env):
+    """cloth.drag is the rate (1/s) at which a free particle slows (MuJoCo's viscous medium)."""
+    import mujoco
+
+    env = make_small_env("cloth_fold", cloth={"resolution": 10, "drag": 5.0}, physics={"gravity": (0.0, 0.0, 0.0)})
+    ph = env.physics
+    ph.d.qpos[ph._cloth_qpos[:, 2]] += 0.2  # in the air, touching nothing
+    ph.d.qvel[ph._cloth_dof[:, 2]] = 1.0
+    mujoco.mj_step(ph.m, ph.d, 20)
+    assert np.allclose(ph.d.qvel[ph._cloth_dof[:, 2]], np.exp(-5.0 * 20 * ph.dt), rtol=0.05)
+
+
+def test_fold_takes_few_physics_steps(make_small_env):
+    """The issue-3 defaults: a teacher fold (carry + settle) takes well under a second of simulated time."""
+    from workers.sim.policies import teacher_policy
+
+    env = make_small_env("cloth_fold", num_pickers=2, horizon=1, cloth={"resolution": 12})
+    env.reset(env.sampler(0))
+    env.step(teacher_policy("cloth_fold")(env, None))
+    assert env.last_pick_place.physics_steps * env.physics.dt < 0.8

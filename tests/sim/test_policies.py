@@ -75,3 +75,21 @@ def test_random_actions_pick_something(make_small_env):
     env.reset(env.sampler(0))
     env.step(random_action(env, rng))
     assert env.last_pick_place.grasped[0] is not None  # picks at a box, so it grasps it
+
+
+def test_cloth_fold_random_places_near_the_cloth(make_small_env):
+    """ClothFold's random actions place within random_place_bounds (the cloth's middle), so random data
+    scores near 0 instead of dragging the fixed half across the action space."""
+    env = make_small_env("cloth_fold", num_pickers=1, horizon=3)
+    box = env.task.cfg.random_place_bounds
+    rng = np.random.default_rng(0)
+    scores = []
+    for i in range(4):
+        ts = env.reset(env.sampler(i))
+        while not ts.last():
+            action = random_action(env, rng)
+            _, places = env.action_space.decode(action)
+            assert np.all(places >= np.array(box.low) - 1e-9) and np.all(places <= np.array(box.high) + 1e-9)
+            ts = env.step(action)
+        scores.append(env.normalized_performance())
+    assert abs(np.mean(scores)) < 0.5, scores

@@ -38,8 +38,8 @@ class Bounds(_Frozen):
 class PhysicsConfig(_Frozen):
     """MuJoCo <option>: integrator and solver."""
 
-    timestep: float = Field(0.01, gt=0, description="s; 0.02 makes the cloth slide instead of fold")
-    integrator: Literal["implicitfast", "implicit", "Euler", "RK4", "discrete"] = "implicitfast"
+    timestep: float = Field(0.01, gt=0, description="s; at 0.02 contacts soften (refsafe) and a hung cloth creeps off the rail")
+    integrator: Literal["implicitfast", "implicit", "Euler", "RK4"] = "implicitfast"
     solver: Literal["Newton", "CG", "PGS"] = "Newton"
     iterations: int = Field(30, ge=1, description="constraint solver iterations per step")
     ls_iterations: int = Field(10, ge=1, description="line-search iterations per solver iteration")
@@ -55,8 +55,15 @@ class PickerConfig(_Frozen):
     grasp_radius: float = Field(0.06, gt=0, description="m, nearest particle/box within this")
     lift_height: float = Field(0.1, ge=0, description="m, carry height above the highest of pick, place and any obstacle crossed")
     settle_time_max: float = Field(1.5, ge=0, description="s of simulated time to let things settle after release")
-    settle_speed: float = Field(0.02, gt=0, description="m/s; settling stops once every particle is slower")
-    settle_check_every: int = Field(10, ge=1, description="physics steps between settle checks")
+    settle_speed: float = Field(0.05, gt=0, description="m/s; settling stops once the settle_quantile of particle speeds is slower")
+    settle_quantile: float = Field(
+        0.9,
+        gt=0,
+        le=1,
+        description="which speed quantile must drop below settle_speed: 1 is the fastest particle (or box); 0.9 "
+        "ignores the few particles that jitter in ground contact long after the cloth's shape stopped changing",
+    )
+    settle_check_every: int = Field(5, ge=1, description="physics steps between settle checks")
     motion_profile: Literal["linear", "smooth"] = Field(
         "linear", description="per segment: constant speed, or a cubic ease-in/out (peak 1.5x the mean speed)"
     )
@@ -100,6 +107,15 @@ class ClothConfig(_Frozen):
         (0.99, 0.999, 0.001), description="solimp of the edge equalities; the default (0.9, 0.95) lets a lifted cloth stretch ~50%"
     )
     edge_damping: float = Field(0.01, ge=0, description="passive damping along the edges")
+    drag: float = Field(
+        16.0,
+        ge=0,
+        description="1/s, air drag on each particle as a velocity decay rate (MuJoCo's viscous medium): "
+        "a swinging or falling cloth comes to rest sooner; terminal fall speed g / drag",
+    )
+    inertia_box: float = Field(
+        0.005, gt=0, description="m, flexcomp inertiabox: half-side of each particle's equivalent inertia box (the viscous drag's radius)"
+    )
     radius: float = Field(0.004, gt=0, description="m, particle collision radius (half thickness)")
     rgba: RGBA = (0.95, 0.55, 0.2, 1.0)
 
@@ -127,6 +143,17 @@ class ClothFoldConfig(_TaskBase):
     translation: float = Field(0.0, ge=0, description="m, variants shift the cloth uniformly in ±this on x and y")
     fixed_half_penalty: float = Field(1.2, ge=0, description="weight on the fixed half moving (the paper: 1.2)")
     place_height: float = Field(0.01, ge=0, description="m, the scripts place corners this high")
+    pickers: PickerConfig = Field(
+        PickerConfig(speed=2.0, lift_height=0.075),
+        description="fast carries (2 m/s, 7.5 cm over the cloth) fold as well as 0.3 m/s did once the cloth has drag",
+    )
+    random_place_bounds: Bounds = Field(
+        Bounds(low=(-0.1, -0.1, 0.0), high=(0.1, 0.1, 0.1)),
+        description="random-action policy places within this box: the middle of the cloth (10 cm around its "
+        "centre, inside every variant's footprint), up to 10 cm high. Random picks are anywhere on the cloth, "
+        "so places over the whole action space drag the fixed half far (mean p-hat -1.3); within the cloth's "
+        "+-0.2 m square -0.37, within this box -0.18 (16x16, 10 variants)",
+    )
     camera: CameraConfig = CameraConfig(lookat=(0.0, 0.0, 0.0), distance=1.0, elevation_deg=-70.0)
 
 
@@ -154,7 +181,11 @@ class DryClothConfig(_TaskBase):
     """Pick a cloth up from the ground and hang it over a plank, spread along the plank."""
 
     task: Literal["dry_cloth"] = "dry_cloth"
-    cloth: ClothConfig = ClothConfig()
+    cloth: ClothConfig = Field(
+        ClothConfig(drag=8.0),
+        description="half ClothFold's drag: a carry over the rail pulls the whole cloth through the air, and at "
+        "16/s the drag stretches it ~10 % on average",
+    )
     plank: PlankConfig = PlankConfig()
     action_bounds: Bounds = Bounds(low=(-0.6, -0.5, 0.0), high=(0.4, 0.5, 0.6))
     rotation_deg: float = Field(45.0, ge=0, description="variants rotate the cloth uniformly in ±this")
@@ -179,6 +210,12 @@ class DryClothConfig(_TaskBase):
         0.9, gt=0, le=1, description="scripts hold the two corners this fraction of the side apart (taut at 1 stretches the edge)"
     )
     far_offset: float = Field(0.04, ge=0, description="m past the plank's far face where scripts place")
+    pickers: PickerConfig = Field(
+        PickerConfig(speed=0.6),
+        description="0.6 m/s: faster carries stretch the cloth more than 10 % on average where it snags under "
+        "the rail, and leave it swinging so that it slides back off the far side (a 5 cm lift hangs the "
+        "teacher's cloth as well, but random carries then drape it over the rail by chance: random p-hat 0.2)",
+    )
     spread_weight: float = Field(
         0.2, ge=0, le=1, description="performance = (1 - w) * hanging fraction + w * spread along the plank"
     )

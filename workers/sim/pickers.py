@@ -32,8 +32,8 @@ class Graspables(Protocol):
     def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]:
         """Positions (M, 3) and body ids (M,) of what can be grasped."""
 
-    def max_speed(self, physics: SimPhysics) -> float:
-        """The fastest moving graspable's speed, m/s (for settling)."""
+    def speeds(self, physics: SimPhysics) -> np.ndarray:
+        """Every graspable's speed (M,), m/s (for settling)."""
 
     def carry_floor(self, starts: np.ndarray, places: np.ndarray) -> np.ndarray:
         """Per picker, the height its carry must clear going from start to place (the top of an
@@ -145,6 +145,12 @@ class PickAndPlace:
         physics.set_picker_positions(b)  # pickers whose own path was empty still end at b
         return steps
 
+    def _settled(self, physics: SimPhysics) -> bool:
+        speeds = self.graspables.speeds(physics)
+        q = self.cfg.settle_quantile
+        speed = float(speeds.max()) if q >= 1.0 else float(np.quantile(speeds, q))
+        return speed < self.cfg.settle_speed
+
     def _settle(self, physics: SimPhysics) -> int:
         max_steps = math.ceil(self.cfg.settle_time_max / physics.dt - 1e-9)
         every = self.cfg.settle_check_every
@@ -153,6 +159,6 @@ class PickAndPlace:
             n = min(every, max_steps - done)
             mujoco.mj_step(physics.m, physics.d, n)
             done += n
-            if self.graspables.max_speed(physics) < self.cfg.settle_speed:
+            if self._settled(physics):
                 break
         return done

@@ -56,13 +56,25 @@ def camera_frame(cam: CameraConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     return pos, right, up
 
 
-def _header(cfg, extra_assets: str = "") -> str:
+def cloth_viscosity(c: ClothConfig) -> float:
+    """The medium's viscosity that slows each free particle at ``c.drag`` per second.
+
+    MuJoCo's viscous force on a body is 6 pi viscosity r v, with r the mean half-side of its
+    equivalent inertia box; flexcomp gives each vertex body the inertia of a box of half-side
+    ``inertiabox`` (tested). Each particle weighs mass / n^2, so a free particle's velocity decays
+    at 6 pi viscosity r / m_particle per second.
+    """
+    particle_mass = c.mass / c.resolution**2
+    return c.drag * particle_mass / (6.0 * math.pi * c.inertia_box)
+
+
+def _header(cfg, extra_assets: str = "", viscosity: float = 0.0) -> str:
     ph = cfg.physics
     cam = cfg.camera
     return f"""
   <option timestep="{ph.timestep}" integrator="{ph.integrator}" solver="{ph.solver}"
           iterations="{ph.iterations}" ls_iterations="{ph.ls_iterations}" tolerance="{ph.tolerance}"
-          cone="{ph.cone}" gravity="{_v(ph.gravity)}"/>
+          cone="{ph.cone}" gravity="{_v(ph.gravity)}" viscosity="{viscosity:.9g}"/>
   <visual>
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="{max(cam.width, DEBUG_FRAME[0])}" offheight="{max(cam.height, DEBUG_FRAME[1])}" fovy="{cam.fovy_deg}"/>
@@ -113,7 +125,7 @@ def _cloth(c: ClothConfig) -> str:
     fr = c.friction
     return f"""
     <flexcomp name="{CLOTH_NAME}" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing:.9g} {spacing:.9g} {spacing:.9g}"
-              pos="0 0 {z:.9g}" mass="{c.mass}" radius="{c.radius}" rgba="{_v(c.rgba)}">
+              pos="0 0 {z:.9g}" mass="{c.mass}" inertiabox="{c.inertia_box}" radius="{c.radius}" rgba="{_v(c.rgba)}">
       <edge equality="true" damping="{c.edge_damping}" solref="{c.stretch_timeconst} 1" solimp="{_v(c.stretch_solimp)}"/>
       <contact selfcollide="none" condim="3" friction="{fr} 0.005 0.0001"/>
     </flexcomp>"""
@@ -124,7 +136,7 @@ def cloth_vertex_body(i: int) -> str:
 
 
 def cloth_fold_xml(cfg: ClothFoldConfig, num_pickers: int) -> str:
-    return f"""<mujoco model="cloth_fold">{_header(cfg)}
+    return f"""<mujoco model="cloth_fold">{_header(cfg, viscosity=cloth_viscosity(cfg.cloth))}
   <worldbody>{_ground_and_camera(cfg)}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>
@@ -146,7 +158,7 @@ def dry_cloth_xml(cfg: DryClothConfig, num_pickers: int) -> str:
         plank = f"""
     <geom name="{PLANK_NAME}" type="box" pos="{_v(plank_pos)}" size="{_v((p.thickness / 2, p.length / 2, p.height / 2))}"
           {common}/>"""
-    return f"""<mujoco model="dry_cloth">{_header(cfg)}
+    return f"""<mujoco model="dry_cloth">{_header(cfg, viscosity=cloth_viscosity(cfg.cloth))}
   <worldbody>{_ground_and_camera(cfg)}{plank}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>

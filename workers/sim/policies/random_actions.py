@@ -1,11 +1,11 @@
 """Random actions as in the paper: each picker picks a random particle (or box) and places it at
-a random point of the action space (DryCloth: of the region around the plank)."""
+a random point of the task's ``random_place_bounds`` when it has one (DryCloth: the region around
+the plank; ClothFold: the region around the cloth), else of the action space (ThreeBoxes)."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from workers.sim.config import DryClothConfig
 from workers.sim.env import PickPlaceEnv
 
 
@@ -15,6 +15,6 @@ def random_action(env: PickPlaceEnv, rng: np.random.Generator) -> np.ndarray:
     k = env.num_pickers
     picks = candidates[rng.integers(0, len(candidates), size=k)]
     cfg = env.task.cfg
-    region = cfg.random_place_bounds if isinstance(cfg, DryClothConfig) else cfg.action_bounds
+    region = getattr(cfg, "random_place_bounds", None) or cfg.action_bounds
     places = rng.uniform(region.low, region.high, size=(k, 3))
     return space.encode(picks, places)

@@ -60,7 +60,11 @@ class PickPlaceTask(control.Task):
     def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]: ...
 
     @abstractmethod
-    def max_speed(self, physics: SimPhysics) -> float: ...
+    def speeds(self, physics: SimPhysics) -> np.ndarray: ...
+
+    def max_speed(self, physics: SimPhysics) -> float:
+        """The fastest graspable's speed, m/s."""
+        return float(self.speeds(physics).max())
 
     def carry_floor(self, starts: np.ndarray, places: np.ndarray) -> np.ndarray:
         """No obstacles: nothing to clear."""

@@ -57,5 +57,5 @@ class ClothTask(PickPlaceTask):
     def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]:
         return physics.particles(), physics.cloth_vertex_bodies
 
-    def max_speed(self, physics: SimPhysics) -> float:
-        return float(physics.cloth_speeds().max())
+    def speeds(self, physics: SimPhysics) -> np.ndarray:
+        return physics.cloth_speeds()

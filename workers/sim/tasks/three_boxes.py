@@ -49,5 +49,5 @@ class ThreeBoxes(PickPlaceTask):
     def grasp_candidates(self, physics: SimPhysics) -> tuple[np.ndarray, np.ndarray]:
         return self.objects(physics), self.box_ids(physics)
 
-    def max_speed(self, physics: SimPhysics) -> float:
-        return float(physics.body_speeds(self.box_ids(physics)).max())
+    def speeds(self, physics: SimPhysics) -> np.ndarray:
+        return physics.body_speeds(self.box_ids(physics))
