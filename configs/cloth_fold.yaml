@@ -11,3 +11,4 @@ stages:
   teacher_demos: {episodes: 10, episodes_per_shard: 5}
   random_data: {episodes: 100, episodes_per_shard: 25, variant_offset: 1000}
   demo1p: {episodes: 10, episodes_per_shard: 5}
+  dynamics: {}

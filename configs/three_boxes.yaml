@@ -16,3 +16,4 @@ stages:
   demo1p:
     episodes: 20
     episodes_per_shard: 10
+  dynamics: {}

@@ -24,3 +24,23 @@ def histogram(values: Sequence[float], path: Path, title: str, xlabel: str = "fi
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, ylabel: str = "loss",
+                   best_epoch: int | None = None) -> Path:
+    """One line per named curve over epochs (log scale: losses fall by orders of magnitude);
+    a dashed line marks the epoch whose checkpoint was kept."""
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    for name, values in curves.items():
+        ax.plot(range(1, len(values) + 1), values, label=name)
+    if best_epoch is not None:
+        ax.axvline(best_epoch, color="grey", linestyle="--", linewidth=1, label=f"best (epoch {best_epoch})")
+    ax.set_yscale("log")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -1,3 +1,3 @@
 """Importing this module registers every built-in stage kind."""
 
-from workers.stages import datagen  # noqa: F401
+from workers.stages import datagen, dynamics  # noqa: F401

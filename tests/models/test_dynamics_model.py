@@ -1,0 +1,132 @@
+"""The forward model itself: shapes, learning, persistence, and the normalization's invariance."""
+
+from __future__ import annotations
+
+import typing
+
+import numpy as np
+import pytest
+import torch
+
+from tests.models.conftest import BOXES, random_batch, small_config
+from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, displacement_loss, load_model, save_model
+
+VARIANTS = [(a, h) for a in typing.get_args(Architecture) for h in typing.get_args(Head)]
+
+
+@pytest.mark.parametrize(("architecture", "head"), VARIANTS)
+def test_shapes_of_every_architecture_and_head(architecture, head):
+    cfg = small_config(architecture=architecture, head=head)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, batch=5, steps=3)
+    delta, state = model(particles[:, :-1], actions)
+    assert delta.shape == (5, 3, cfg.num_particles, 3)
+    if architecture == "cnn":
+        assert state is None
+    else:
+        assert [s.shape for s in state] == [(1, 5, cfg.hidden_size)] * 2
+    assert model.rollout(particles[:, 0], actions).shape == (5, 3, cfg.num_particles, 3)
+
+
+def test_the_output_scale_bounds_the_dense_head():
+    cfg = small_config(head="dense", displacement_scale=(0.01, 0.02, 0.03))
+    particles, actions = random_batch(cfg)
+    delta, _ = DynamicsModel(cfg)(particles[:, :-1], actions)
+    assert torch.all(delta.abs() <= torch.tensor(cfg.displacement_scale) + 1e-7)
+
+
+def test_three_boxes_fit_through_the_cnn():
+    """Padding keeps a sequence of three from vanishing under four conv layers."""
+    cfg = small_config(num_particles=3, conv_layers=4)
+    particles, actions = random_batch(cfg)
+    assert DynamicsModel(cfg)(particles[:, :-1], actions)[0].shape == (4, 3, 3, 3)
+
+
+@pytest.mark.parametrize("architecture", typing.get_args(Architecture))
+@pytest.mark.parametrize("loss", typing.get_args(Loss))
+def test_a_gradient_step_lowers_the_loss_on_a_fixed_batch(architecture, loss):
+    torch.manual_seed(0)
+    cfg = small_config(architecture=architecture)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, batch=8)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    before = displacement_loss(model, particles, actions, loss)
+    optimizer.zero_grad()
+    before.backward()
+    optimizer.step()
+    assert displacement_loss(model, particles, actions, loss).item() < before.item()
+
+
+def test_the_distance_loss_is_the_mean_particle_distance():
+    cfg = small_config(position_scale=0.5)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, steps=1)
+    with torch.no_grad():
+        delta, _ = model(particles[:, :1], actions)
+        distance = (particles[:, :1] + delta - particles[:, 1:]).norm(dim=-1).mean() / cfg.position_scale
+        torch.testing.assert_close(displacement_loss(model, particles, actions, "distance"), distance)
+
+
+@pytest.mark.parametrize("head", typing.get_args(Head))
+def test_the_model_overfits_a_few_real_box_episodes(box_episodes, head):
+    torch.manual_seed(0)
+    particles, actions = (torch.from_numpy(a) for a in box_episodes)
+    cfg = small_config(num_particles=3, head=head, position_scale=0.13, displacement_scale=(0.5, 0.3, 0.05),
+                       action_low=BOXES.action_bounds.low, action_high=BOXES.action_bounds.high,
+                       hidden_size=32, head_hidden=32)
+    model = DynamicsModel(cfg)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = displacement_loss(model, particles, actions).item()
+    for _ in range(300):
+        loss = displacement_loss(model, particles, actions)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert loss.item() < 0.05 * first
+
+
+def test_save_and_load_give_identical_predictions(tmp_path):
+    torch.manual_seed(0)
+    cfg = small_config()
+    model = DynamicsModel(cfg).eval()
+    with torch.no_grad():  # perturb everything, the learned output scale included
+        for p in model.parameters():
+            p.add_(0.01 * torch.randn_like(p))
+    save_model(model, tmp_path)
+    loaded = load_model(tmp_path)
+    assert loaded.cfg == cfg
+    particles, actions = random_batch(cfg)
+    with torch.no_grad():
+        torch.testing.assert_close(loaded.rollout(particles[:, 0], actions), model.rollout(particles[:, 0], actions),
+                                   rtol=0, atol=0)
+    assert set(torch.load(tmp_path / "model.pt", weights_only=True)) == set(model.state_dict())
+
+
+def test_predictions_do_not_depend_on_where_the_cloth_lies():
+    """Without the centroid as an input, moving the cloth and the action's points together
+    moves the prediction with them."""
+    torch.manual_seed(0)
+    cfg = small_config(centroid_input=False)
+    model = DynamicsModel(cfg).eval()
+    particles, actions = random_batch(cfg, batch=3, steps=1)
+    actions = actions.clamp(-0.5, 0.5)
+    shift = torch.tensor([0.1, -0.05, 0.02])
+    span = torch.tensor(cfg.action_high) - torch.tensor(cfg.action_low)
+    shifted_actions = actions + (2 * shift / span).repeat(2 * cfg.num_pickers)
+    with torch.no_grad():
+        a, _ = model(particles[:, :1], actions)
+        b, _ = model(particles[:, :1] + shift, shifted_actions)
+    torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+
+
+def test_rollout_feeds_each_prediction_back(box_episodes):
+    cfg = small_config(num_particles=3)
+    model = DynamicsModel(cfg).eval()
+    start, actions = (torch.from_numpy(np.ascontiguousarray(a)) for a in (box_episodes[0][:, 0], box_episodes[1]))
+    with torch.no_grad():
+        out = model.rollout(start, actions)
+        positions, state = start, None
+        for t in range(actions.shape[1]):
+            delta, state = model(positions[:, None], actions[:, t:t + 1], state)
+            positions = positions + delta[:, 0]
+            torch.testing.assert_close(out[:, t], positions)

@@ -1,0 +1,63 @@
+"""Batched prediction of a planning population from one start state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.models.conftest import random_batch, small_config
+from workers.models.dynamics import DynamicsModel, save_model
+from workers.models.predictor import DynamicsPredictor
+
+
+@pytest.fixture
+def predictor(tmp_path) -> DynamicsPredictor:
+    torch.manual_seed(0)
+    save_model(DynamicsModel(small_config()), tmp_path)
+    return DynamicsPredictor.load(tmp_path, device="cpu", chunk_size=4)
+
+
+def population(predictor: DynamicsPredictor, size: int = 10, horizon: int = 3):
+    particles, _ = random_batch(predictor.model.cfg, batch=1)
+    rng = np.random.default_rng(0)
+    return particles[0, 0].numpy(), rng.uniform(-1, 1, (size, horizon, predictor.action_dim)).astype(np.float32)
+
+
+def test_rollout_shape_and_types(predictor):
+    start, actions = population(predictor)
+    out = predictor.rollout(start, actions)
+    assert isinstance(out, np.ndarray) and out.shape == (10, 3, predictor.num_particles, 3)
+    tensor_out = predictor.rollout(torch.from_numpy(start), torch.from_numpy(actions))
+    assert isinstance(tensor_out, torch.Tensor) and tensor_out.device == predictor.device
+    np.testing.assert_allclose(tensor_out.numpy(), out)
+
+
+def test_batched_prediction_equals_one_at_a_time(predictor):
+    start, actions = population(predictor)  # 10 candidates in chunks of 4: chunking is covered too
+    batched = predictor.rollout(start, actions)
+    for i in range(len(actions)):
+        np.testing.assert_allclose(batched[i], predictor.rollout(start, actions[i:i + 1])[0], atol=1e-5, rtol=1e-5)
+
+
+def test_encoding_the_start_once_changes_nothing(predictor):
+    start, actions = population(predictor)
+    with torch.no_grad():
+        expected = predictor.model.rollout(torch.from_numpy(start).expand(len(actions), -1, -1), torch.from_numpy(actions))
+    np.testing.assert_allclose(predictor.rollout(start, actions), expected.numpy(), atol=1e-5, rtol=1e-5)
+
+
+def test_wrong_shapes_are_refused(predictor):
+    start, actions = population(predictor)
+    with pytest.raises(ValueError, match="start_particles"):
+        predictor.rollout(start[:-1], actions)
+    with pytest.raises(ValueError, match="actions"):
+        predictor.rollout(start, actions[..., :-1])
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_matches_cpu(tmp_path, predictor):
+    start, actions = population(predictor)
+    save_model(predictor.model, tmp_path / "m")
+    gpu = DynamicsPredictor.load(tmp_path / "m", device="cuda")
+    np.testing.assert_allclose(gpu.rollout(start, actions), predictor.rollout(start, actions), atol=1e-4, rtol=1e-4)

@@ -1,0 +1,286 @@
+"""The learned forward model of MAIL: particles and a pick-and-place action in, the particles'
+displacement out (a 1D CNN over the particle sequence, an LSTM over the steps of a sequence).
+
+Positions enter relative to the cloth's (or boxes') centroid and divided by a length scale
+fitted on the training data, and the action's pick and place points enter in that same frame,
+so the model sees the same input wherever the cloth lies; the centroid itself is an optional
+extra input, for tasks where the world is not translation invariant (DryCloth's rail, the
+ground's height). The particle count fixes only the size of the flattened CNN features (and of
+the dense head's output layer); the normalization does not depend on it.
+
+The architecture choices are the paper's ablation: ``cnn_lstm`` (the paper's model), ``cnn``
+(the LSTM replaced by a dense layer, so no memory across steps) and ``lstm`` (no CNN: the
+flattened positions go straight into the LSTM).
+
+Three output heads: ``dense`` is the reference's (Linear to all 3N outputs, LayerNorm, tanh, a
+learned scale); ``particle`` asks once per particle (its position and distance to the pick
+point, with the step's recurrent output and action) through a small shared MLP; ``carry`` is
+``particle`` plus each particle's learned share of the pick-to-place offset, so a rigid carry
+is exactly representable and the network learns the departures from it. ``carry`` has the
+lowest held-out l2 error of the three on every task we ran, and ``dense`` fails on ThreeBoxes.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal, NamedTuple
+
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+Architecture = Literal["cnn_lstm", "cnn", "lstm"]
+Head = Literal["carry", "particle", "dense"]
+Loss = Literal["mse", "distance"]
+
+#: Squared position-scale units added under the distance loss's square root: keeps its
+#: gradient finite where the error is zero, far below any error that matters.
+_DISTANCE_EPS = 1e-8
+
+WEIGHTS_FILE = "model.pt"
+CONFIG_FILE = "model.json"
+
+#: (h, c) of the LSTM, each (1, B, hidden); None for the ``cnn`` architecture and before step 0.
+State = tuple[torch.Tensor, torch.Tensor] | None
+
+
+class ModelConfig(BaseModel):
+    """Everything needed to rebuild a trained model: its shape and the normalization fitted on
+    its training data. The stage config holds the defaults; this has none, so a checkpoint
+    always says exactly what it is."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    architecture: Architecture
+    num_particles: int = Field(ge=1)
+    num_pickers: int = Field(ge=1)
+    conv_channels: int = Field(ge=1)
+    conv_layers: int = Field(ge=1)
+    kernel_size: int = Field(ge=1)
+    hidden_size: int = Field(ge=1)
+    head: Head
+    head_hidden: int = Field(ge=1)
+    head_layers: int = Field(ge=1)
+    local_features: bool = Field(description="the per-particle head also sees the particle's own CNN features")
+    centroid_input: bool
+    position_scale: float = Field(gt=0, description="m: centroid-relative positions are divided by this")
+    displacement_scale: tuple[float, float, float] = Field(description="m per axis: the initial output scale")
+    action_low: tuple[float, float, float] = Field(description="task-frame point that a normalized -1 maps to")
+    action_high: tuple[float, float, float] = Field(description="task-frame point that a normalized +1 maps to")
+
+    @property
+    def action_dim(self) -> int:
+        return 6 * self.num_pickers
+
+
+def _conv_length(length: int, kernel: int, stride: int, padding: int) -> int:
+    return (length + 2 * padding - kernel) // stride + 1
+
+
+class ParticleEncoder(nn.Module):
+    """The 1D CNN over the particle sequence: the first layer halves its length, the others keep
+    it (padding keeps a short sequence, such as three boxes, from vanishing)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        k, pad = cfg.kernel_size, cfg.kernel_size // 2
+        layers: list[nn.Module] = []
+        channels, length = 3, cfg.num_particles
+        for i in range(cfg.conv_layers):
+            stride = 2 if i == 0 else 1
+            layers += [nn.Conv1d(channels, cfg.conv_channels, k, stride=stride, padding=pad), nn.LeakyReLU()]
+            channels, length = cfg.conv_channels, _conv_length(length, k, stride, pad)
+        self.net = nn.Sequential(*layers)
+        self.out_dim = channels * length
+        self.num_particles = cfg.num_particles
+
+    def forward(self, rel: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3) normalized positions -> the last layer's output (B, channels, length)."""
+        return self.net(rel.transpose(1, 2))
+
+    def per_particle(self, out: torch.Tensor) -> torch.Tensor:
+        """The last layer's output -> each particle's own column (B, N, channels): the halved
+        length stretched back to N."""
+        stretch = -(-self.num_particles // out.shape[-1])
+        return out.repeat_interleave(stretch, dim=-1)[..., : self.num_particles].transpose(1, 2)
+
+
+class Encoded(NamedTuple):
+    """What a step needs of a state before the action is known: a planner computes it once for
+    a start state shared by a whole population. Leading dims (...) as the positions had."""
+
+    features: torch.Tensor  # (..., F): the encoder's, plus the scaled centroid when it is an input
+    centroid: torch.Tensor  # (..., 3) metres
+    rel: torch.Tensor  # (..., N, 3) centroid-relative positions / position_scale
+    local: torch.Tensor  # (..., N, C) each particle's CNN features for the particle head (C = 0: none)
+
+    def expand(self, batch: int) -> Encoded:
+        """One state's encoding (leading dim 1) shared by ``batch`` candidates."""
+        return Encoded(*(x.expand(batch, *x.shape[1:]) for x in self))
+
+
+class ParticleHead(nn.Module):
+    """Each particle's displacement from its own position and distances to the pick points
+    plus the step's global context (recurrent output and action): a query per particle, so the
+    displacement field is not squeezed through one linear map of a small hidden vector.
+
+    With ``carry``, it also gives each particle its share (per picker and axis, in [0, 1]) of
+    the pick-to-place offset; the caller adds that share of the offset to the free residual, so
+    carrying a patch rigidly is something the model can say exactly, and what it learns is how
+    the world departs from that."""
+
+    def __init__(self, cfg: ModelConfig, context_dim: int, carry: bool):
+        super().__init__()
+        width = cfg.head_hidden
+        self.num_pickers = cfg.num_pickers
+        self.carry = carry
+        self.particle_in = nn.Linear(3 + cfg.num_pickers + (cfg.conv_channels if cfg.local_features else 0), width)
+        self.context_in = nn.Linear(context_dim, width, bias=False)
+        layers: list[nn.Module] = [nn.LeakyReLU(inplace=True)]  # in place: P x N x width is the largest tensor
+        for _ in range(cfg.head_layers - 1):
+            layers += [nn.Linear(width, width), nn.LeakyReLU(inplace=True)]
+        #: residual (3) and, with carry, shares (3k) from one layer: a 3-wide matmul is slow
+        self.body = nn.Sequential(*layers, nn.Linear(width, 3 + (3 * cfg.num_pickers if carry else 0)))
+
+    def forward(self, rel: torch.Tensor, pick_distance: torch.Tensor, local: torch.Tensor,
+                context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(B, T, N, 3), (B, T, N, k), (B, T, N, L), (B, T, C) -> the residual (B, T, N, 3) in
+        [-1, 1] and, with ``carry``, the shares (B, T, N, k, 3)."""
+        x = self.particle_in(torch.cat([rel, pick_distance, local], dim=-1)) + self.context_in(context).unsqueeze(-2)
+        out = self.body(x)
+        residual = torch.tanh(out[..., :3])
+        share = torch.sigmoid(out[..., 3:]).unflatten(-1, (self.num_pickers, 3)) if self.carry else None
+        return residual, share
+
+
+class DynamicsModel(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        n = cfg.num_particles
+        self.register_buffer("action_low", torch.tensor(cfg.action_low, dtype=torch.float32), persistent=False)
+        self.register_buffer("action_high", torch.tensor(cfg.action_high, dtype=torch.float32), persistent=False)
+        if cfg.local_features and (cfg.architecture == "lstm" or cfg.head == "dense"):
+            raise ValueError("local_features needs a CNN (not the lstm architecture) and a per-particle head")
+        self.local_dim = cfg.conv_channels if cfg.local_features else 0
+        if cfg.architecture == "lstm":
+            self.encoder: nn.Module | None = None
+            state_dim = 3 * n
+        else:
+            self.encoder = ParticleEncoder(cfg)
+            state_dim = self.encoder.out_dim
+        core_in = state_dim + (3 if cfg.centroid_input else 0) + cfg.action_dim
+        if cfg.architecture == "cnn":
+            self.core: nn.Module = nn.Sequential(nn.Linear(core_in, cfg.hidden_size), nn.LeakyReLU())
+        else:
+            self.core = nn.LSTM(core_in, cfg.hidden_size, num_layers=1, batch_first=True)
+        if cfg.head == "dense":
+            self.head: nn.Module = nn.Sequential(nn.Linear(cfg.hidden_size, 3 * n), nn.LayerNorm(3 * n), nn.Tanh())
+        else:
+            self.head = ParticleHead(cfg, cfg.hidden_size + cfg.action_dim, carry=cfg.head == "carry")
+        #: Metres per unit of the tanh output, per axis; starts at the data's largest
+        #: displacement and is learned with the rest.
+        self.output_scale = nn.Parameter(torch.tensor(cfg.displacement_scale, dtype=torch.float32))
+
+    @property
+    def recurrent(self) -> bool:
+        return isinstance(self.core, nn.LSTM)
+
+    def encode(self, particles: torch.Tensor) -> Encoded:
+        """(..., N, 3) positions in metres -> their encoding."""
+        lead = particles.shape[:-2]
+        flat = particles.reshape(-1, *particles.shape[-2:])
+        centroid = flat.mean(dim=1)
+        rel = (flat - centroid[:, None]) / self.cfg.position_scale
+        local = rel[..., :0]
+        if self.encoder is None:
+            features = rel.flatten(1)
+        else:
+            out = self.encoder(rel)
+            features = out.flatten(1)
+            if self.local_dim:
+                local = self.encoder.per_particle(out)
+        if self.cfg.centroid_input:
+            features = torch.cat([features, centroid / self.cfg.position_scale], dim=-1)
+        return Encoded(features.reshape(*lead, -1), centroid.reshape(*lead, 3), rel.reshape(particles.shape),
+                       local.reshape(*lead, *local.shape[1:]))
+
+    def action_points(self, actions: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
+        """Normalized actions (..., 6k) -> their 2k pick then place points (..., 2k, 3) relative
+        to the centroid, in the scaled frame of the positions (clipped to [-1, 1] first, as the
+        simulator does)."""
+        points = actions.clamp(-1.0, 1.0).reshape(*actions.shape[:-1], -1, 3)
+        world = self.action_low + (points + 1.0) * 0.5 * (self.action_high - self.action_low)
+        return (world - centroid.unsqueeze(-2)) / self.cfg.position_scale
+
+    def transition(self, enc: Encoded, actions: torch.Tensor, state: State = None) -> tuple[torch.Tensor, State]:
+        """Encoded states (leading dims B, T) and actions (B, T, 6k) -> displacements
+        (B, T, N, 3) in metres and the recurrent state after the last step."""
+        points = self.action_points(actions, enc.centroid)
+        action = points.flatten(-2)
+        x = torch.cat([enc.features, action], dim=-1)
+        if self.recurrent:
+            y, state = self.core(x, state)
+        else:
+            y = self.core(x)
+        if self.cfg.head == "dense":
+            return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
+        k = self.cfg.num_pickers
+        picks, places = points[..., :k, :], points[..., k:, :]
+        pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
+        residual, share = self.head(enc.rel, pick_distance, enc.local, torch.cat([y, action], dim=-1))
+        delta = residual * self.output_scale
+        if share is not None:
+            offset = (places - picks) * self.cfg.position_scale  # (B, T, k, 3) metres
+            delta = delta + (share * offset.unsqueeze(-3)).sum(dim=-2)
+        return delta, state
+
+    def forward(self, particles: torch.Tensor, actions: torch.Tensor, state: State = None) -> tuple[torch.Tensor, State]:
+        """Teacher-forced steps: positions (B, T, N, 3) and actions (B, T, 6k) -> displacements
+        (B, T, N, 3) and the recurrent state, carried from step to step."""
+        return self.transition(self.encode(particles), actions, state)
+
+    def rollout(self, positions: torch.Tensor, actions: torch.Tensor, encoded: Encoded | None = None) -> torch.Tensor:
+        """Open loop: start states (B, N, 3) and action sequences (B, H, 6k) -> the predicted
+        states after each action (B, H, N, 3), each prediction fed back as the next input.
+        ``encoded`` is ``encode(positions)`` when the caller has it already."""
+        enc = encoded if encoded is not None else self.encode(positions)
+        state: State = None
+        out = []
+        for t in range(actions.shape[1]):
+            delta, state = self.transition(Encoded(*(x.unsqueeze(1) for x in enc)), actions[:, t:t + 1], state)
+            positions = positions + delta[:, 0]
+            out.append(positions)
+            if t + 1 < actions.shape[1]:
+                enc = self.encode(positions)
+        return torch.stack(out, dim=1)
+
+
+def displacement_loss(model: DynamicsModel, particles: torch.Tensor, actions: torch.Tensor,
+                      kind: Loss = "mse") -> torch.Tensor:
+    """The displacement error over episodes (B, H+1, N, 3) and their actions (B, H, 6k),
+    teacher-forced (every step sees the true state), in units of the position scale.
+
+    ``mse`` is the reference's squared error; ``distance`` is the mean per-particle distance,
+    the held-out l2 metric itself: unlike the square it keeps pulling small errors to zero, so
+    the many particles an action leaves where they are get predicted to stay put."""
+    delta, _ = model(particles[:, :-1], actions)
+    error = (delta - (particles[:, 1:] - particles[:, :-1])) / model.cfg.position_scale
+    if kind == "mse":
+        return torch.mean(error ** 2)
+    return torch.mean(torch.sqrt((error ** 2).sum(dim=-1) + _DISTANCE_EPS))
+
+
+def save_model(model: DynamicsModel, directory: Path) -> None:
+    """A state dict (loadable with ``weights_only=True``) and the config that rebuilds it."""
+    directory.mkdir(parents=True, exist_ok=True)
+    torch.save(model.state_dict(), directory / WEIGHTS_FILE)
+    (directory / CONFIG_FILE).write_text(json.dumps(model.cfg.model_dump(mode="json"), indent=2))
+
+
+def load_model(directory: Path, device: torch.device | str = "cpu") -> DynamicsModel:
+    cfg = ModelConfig.model_validate_json((Path(directory) / CONFIG_FILE).read_text())
+    model = DynamicsModel(cfg)
+    model.load_state_dict(torch.load(Path(directory) / WEIGHTS_FILE, map_location=device, weights_only=True))
+    return model.to(device).eval()

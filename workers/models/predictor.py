@@ -1,0 +1,67 @@
+"""The trained dynamics model as a batched stand-in for the simulator: one call rolls a whole
+CEM population of action sequences out from one start state.
+
+The start state is shared by every candidate, so its encoding is computed once and broadcast;
+from the second step on, each candidate has its own predicted state. The population is split
+into chunks only to bound memory (activations grow with population × particles).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from workers.models.dynamics import DynamicsModel, load_model
+
+#: Candidates per batch: big enough to keep the matmuls efficient, small enough that the
+#: per-particle head's activations (chunk x particles x width) stay in cache-sized tens of MB.
+DEFAULT_CHUNK = 1024
+
+
+def pick_device(device: str = "auto") -> torch.device:
+    """``auto`` is CUDA when there is one, else the CPU."""
+    if device == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    return torch.device(device)
+
+
+class DynamicsPredictor:
+    def __init__(self, model: DynamicsModel, chunk_size: int = DEFAULT_CHUNK):
+        self.model = model.eval()
+        self.chunk_size = chunk_size
+        self.device = next(model.parameters()).device
+
+    @classmethod
+    def load(cls, directory: str | Path, device: str = "auto", chunk_size: int = DEFAULT_CHUNK) -> DynamicsPredictor:
+        """From a dynamics stage's output directory (``model.pt`` + ``model.json``)."""
+        return cls(load_model(Path(directory), pick_device(device)), chunk_size=chunk_size)
+
+    @property
+    def num_particles(self) -> int:
+        return self.model.cfg.num_particles
+
+    @property
+    def action_dim(self) -> int:
+        return self.model.cfg.action_dim
+
+    def rollout(self, start_particles: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
+        """Start state (N, 3) and P action sequences (P, H, 6k), normalized ->
+        predicted particles after each action (P, H, N, 3).
+
+        NumPy in, NumPy out; a tensor in gives a tensor on this predictor's device (so a
+        planner can score candidates there)."""
+        as_numpy = not isinstance(start_particles, torch.Tensor)
+        start = torch.as_tensor(start_particles, dtype=torch.float32, device=self.device)
+        acts = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        n = self.num_particles
+        if start.shape != (n, 3):
+            raise ValueError(f"start_particles must have shape ({n}, 3), got {tuple(start.shape)}")
+        if acts.ndim != 3 or acts.shape[-1] != self.action_dim:
+            raise ValueError(f"actions must have shape (P, H, {self.action_dim}), got {tuple(acts.shape)}")
+        with torch.inference_mode():
+            encoded = self.model.encode(start[None])
+            out = torch.cat([self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded.expand(len(chunk)))
+                             for chunk in acts.split(self.chunk_size)])
+        return out.cpu().numpy() if as_numpy else out
