@@ -21,7 +21,7 @@ BOXES = default_task_config("three_boxes", camera={"render": False})
 
 def small_config(**overrides) -> ModelConfig:
     fields = dict(architecture="cnn_lstm", num_particles=12, num_pickers=1, conv_channels=8, conv_layers=2,
-                  kernel_size=3, hidden_size=16, head="carry", head_hidden=16, head_layers=2, local_features=False, centroid_input=True,
+                  kernel_size=3, hidden_size=16, head="carry", head_hidden=16, head_layers=2, centroid_input=True,
                   position_scale=0.1, displacement_scale=(0.2, 0.2, 0.05),
                   action_low=(-0.5, -0.5, 0.0), action_high=(0.5, 0.5, 0.4))
     return ModelConfig(**{**fields, **overrides})

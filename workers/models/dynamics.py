@@ -62,7 +62,6 @@ class ModelConfig(BaseModel):
     head: Head
     head_hidden: int = Field(ge=1)
     head_layers: int = Field(ge=1)
-    local_features: bool = Field(description="the per-particle head also sees the particle's own CNN features")
     centroid_input: bool
     position_scale: float = Field(gt=0, description="m: centroid-relative positions are divided by this")
     displacement_scale: tuple[float, float, float] = Field(description="m per axis: the initial output scale")
@@ -91,19 +90,12 @@ class ParticleEncoder(nn.Module):
             stride = 2 if i == 0 else 1
             layers += [nn.Conv1d(channels, cfg.conv_channels, k, stride=stride, padding=pad), nn.LeakyReLU()]
             channels, length = cfg.conv_channels, _conv_length(length, k, stride, pad)
-        self.net = nn.Sequential(*layers)
+        self.net = nn.Sequential(*layers, nn.Flatten())
         self.out_dim = channels * length
-        self.num_particles = cfg.num_particles
 
     def forward(self, rel: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3) normalized positions -> the last layer's output (B, channels, length)."""
+        """(B, N, 3) normalized positions -> (B, out_dim)."""
         return self.net(rel.transpose(1, 2))
-
-    def per_particle(self, out: torch.Tensor) -> torch.Tensor:
-        """The last layer's output -> each particle's own column (B, N, channels): the halved
-        length stretched back to N."""
-        stretch = -(-self.num_particles // out.shape[-1])
-        return out.repeat_interleave(stretch, dim=-1)[..., : self.num_particles].transpose(1, 2)
 
 
 class Encoded(NamedTuple):
@@ -113,7 +105,6 @@ class Encoded(NamedTuple):
     features: torch.Tensor  # (..., F): the encoder's, plus the scaled centroid when it is an input
     centroid: torch.Tensor  # (..., 3) metres
     rel: torch.Tensor  # (..., N, 3) centroid-relative positions / position_scale
-    local: torch.Tensor  # (..., N, C) each particle's CNN features for the particle head (C = 0: none)
 
     def expand(self, batch: int) -> Encoded:
         """One state's encoding (leading dim 1) shared by ``batch`` candidates."""
@@ -135,7 +126,7 @@ class ParticleHead(nn.Module):
         width = cfg.head_hidden
         self.num_pickers = cfg.num_pickers
         self.carry = carry
-        self.particle_in = nn.Linear(3 + cfg.num_pickers + (cfg.conv_channels if cfg.local_features else 0), width)
+        self.particle_in = nn.Linear(3 + cfg.num_pickers, width)
         self.context_in = nn.Linear(context_dim, width, bias=False)
         layers: list[nn.Module] = [nn.LeakyReLU(inplace=True)]  # in place: P x N x width is the largest tensor
         for _ in range(cfg.head_layers - 1):
@@ -143,11 +134,11 @@ class ParticleHead(nn.Module):
         #: residual (3) and, with carry, shares (3k) from one layer: a 3-wide matmul is slow
         self.body = nn.Sequential(*layers, nn.Linear(width, 3 + (3 * cfg.num_pickers if carry else 0)))
 
-    def forward(self, rel: torch.Tensor, pick_distance: torch.Tensor, local: torch.Tensor,
+    def forward(self, rel: torch.Tensor, pick_distance: torch.Tensor,
                 context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(B, T, N, 3), (B, T, N, k), (B, T, N, L), (B, T, C) -> the residual (B, T, N, 3) in
-        [-1, 1] and, with ``carry``, the shares (B, T, N, k, 3)."""
-        x = self.particle_in(torch.cat([rel, pick_distance, local], dim=-1)) + self.context_in(context).unsqueeze(-2)
+        """(B, T, N, 3), (B, T, N, k), (B, T, C) -> the residual (B, T, N, 3) in [-1, 1] and,
+        with ``carry``, the shares (B, T, N, k, 3)."""
+        x = self.particle_in(torch.cat([rel, pick_distance], dim=-1)) + self.context_in(context).unsqueeze(-2)
         out = self.body(x)
         residual = torch.tanh(out[..., :3])
         share = torch.sigmoid(out[..., 3:]).unflatten(-1, (self.num_pickers, 3)) if self.carry else None
@@ -161,11 +152,8 @@ class DynamicsModel(nn.Module):
         n = cfg.num_particles
         self.register_buffer("action_low", torch.tensor(cfg.action_low, dtype=torch.float32), persistent=False)
         self.register_buffer("action_high", torch.tensor(cfg.action_high, dtype=torch.float32), persistent=False)
-        if cfg.local_features and (cfg.architecture == "lstm" or cfg.head == "dense"):
-            raise ValueError("local_features needs a CNN (not the lstm architecture) and a per-particle head")
-        self.local_dim = cfg.conv_channels if cfg.local_features else 0
         if cfg.architecture == "lstm":
-            self.encoder: nn.Module | None = None
+            self.encoder: nn.Module = nn.Flatten()
             state_dim = 3 * n
         else:
             self.encoder = ParticleEncoder(cfg)
@@ -193,18 +181,10 @@ class DynamicsModel(nn.Module):
         flat = particles.reshape(-1, *particles.shape[-2:])
         centroid = flat.mean(dim=1)
         rel = (flat - centroid[:, None]) / self.cfg.position_scale
-        local = rel[..., :0]
-        if self.encoder is None:
-            features = rel.flatten(1)
-        else:
-            out = self.encoder(rel)
-            features = out.flatten(1)
-            if self.local_dim:
-                local = self.encoder.per_particle(out)
+        features = self.encoder(rel)
         if self.cfg.centroid_input:
             features = torch.cat([features, centroid / self.cfg.position_scale], dim=-1)
-        return Encoded(features.reshape(*lead, -1), centroid.reshape(*lead, 3), rel.reshape(particles.shape),
-                       local.reshape(*lead, *local.shape[1:]))
+        return Encoded(features.reshape(*lead, -1), centroid.reshape(*lead, 3), rel.reshape(particles.shape))
 
     def action_points(self, actions: torch.Tensor, centroid: torch.Tensor) -> torch.Tensor:
         """Normalized actions (..., 6k) -> their 2k pick then place points (..., 2k, 3) relative
@@ -229,7 +209,7 @@ class DynamicsModel(nn.Module):
         k = self.cfg.num_pickers
         picks, places = points[..., :k, :], points[..., k:, :]
         pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
-        residual, share = self.head(enc.rel, pick_distance, enc.local, torch.cat([y, action], dim=-1))
+        residual, share = self.head(enc.rel, pick_distance, torch.cat([y, action], dim=-1))
         delta = residual * self.output_scale
         if share is not None:
             offset = (places - picks) * self.cfg.position_scale  # (B, T, k, 3) metres

@@ -1,8 +1,11 @@
-"""Random-data episodes as memory-mapped arrays, so training never holds the dataset in memory.
+"""Random-data episodes in scratch files of fixed-size records, so training never holds the
+dataset in memory.
 
 The paper's dataset (60,000 transitions of 6,400 particles) is about 14 GB as float32. The
-trajectory reader streams one episode at a time; each is appended to flat files in a scratch
-directory, which are then mapped: a minibatch reads only its own episodes' pages.
+trajectory reader streams one episode at a time; each is appended as one record to flat files in
+a scratch directory, and a minibatch reads just its own records. They are read, not mapped: the
+kernel's page cache may keep the file, but the process holds one batch, so its resident memory
+says what training needs.
 """
 
 from __future__ import annotations
@@ -16,14 +19,44 @@ from workers.trajlog import PARTICLES_TOPIC, TrajectoryReader
 
 PARTICLES_FILE = "particles.f32"
 ACTIONS_FILE = "actions.f32"
+_ITEM_BYTES = np.dtype(np.float32).itemsize
+
+
+class EpisodeRecords:
+    """A file of float32 records of one shape, one per episode, indexed like an array's first
+    axis (an int, or a sorted array of ints) and read from disk at each access."""
+
+    def __init__(self, path: Path, count: int, record_shape: tuple[int, ...]):
+        self.path = path
+        self.shape = (count, *record_shape)
+        self._size = int(np.prod(record_shape))
+
+    @property
+    def nbytes(self) -> int:
+        return int(np.prod(self.shape)) * _ITEM_BYTES
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, index: int | np.ndarray) -> np.ndarray:
+        if np.ndim(index) == 0:
+            return self._read(int(index))
+        return np.stack([self._read(int(i)) for i in index]) if len(index) else np.empty((0, *self.shape[1:]), np.float32)
+
+    def _read(self, i: int) -> np.ndarray:
+        if not 0 <= i < self.shape[0]:
+            raise IndexError(f"episode {i} out of range for {self.shape[0]} episodes")
+        flat = np.fromfile(self.path, np.float32, count=self._size, offset=i * self._size * _ITEM_BYTES)
+        return flat.reshape(self.shape[1:])
 
 
 @dataclass(frozen=True)
 class EpisodeArrays:
-    """``particles`` (E, H+1, N, 3) and ``actions`` (E, H, 6k), float32, memory-mapped."""
+    """``particles`` (E, H+1, N, 3) and ``actions`` (E, H, 6k), float32: records on disk (or,
+    for small data, any arrays of those shapes)."""
 
-    particles: np.ndarray
-    actions: np.ndarray
+    particles: EpisodeRecords | np.ndarray
+    actions: EpisodeRecords | np.ndarray
     task: str
 
     @property
@@ -43,8 +76,8 @@ class EpisodeArrays:
         return self.particles.nbytes + self.actions.nbytes
 
 
-def stream_to_memmap(mcap_path: Path, scratch: Path) -> EpisodeArrays:
-    """Every complete episode of a trajectory file into mapped arrays under ``scratch``.
+def stream_to_records(mcap_path: Path, scratch: Path) -> EpisodeArrays:
+    """Every complete episode of a trajectory file into record files under ``scratch``.
     Episodes must share one horizon, particle count and action size (one random_data stage's
     episodes do)."""
     shape: tuple[tuple[int, ...], tuple[int, ...]] | None = None
@@ -68,9 +101,8 @@ def stream_to_memmap(mcap_path: Path, scratch: Path) -> EpisodeArrays:
             raise ValueError("; ".join(reader.warnings))
     if shape is None:
         raise ValueError(f"{mcap_path} holds no complete episode")
-    particles = np.memmap(scratch / PARTICLES_FILE, np.float32, "r", shape=(count, *shape[0]))
-    actions = np.memmap(scratch / ACTIONS_FILE, np.float32, "r", shape=(count, *shape[1]))
-    return EpisodeArrays(particles, actions, task)
+    return EpisodeArrays(EpisodeRecords(scratch / PARTICLES_FILE, count, shape[0]),
+                         EpisodeRecords(scratch / ACTIONS_FILE, count, shape[1]), task)
 
 
 def split_episodes(num_episodes: int, val_fraction: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -84,7 +116,7 @@ def split_episodes(num_episodes: int, val_fraction: float, rng: np.random.Genera
 
 def iter_batches(indices: np.ndarray, batch_size: int, rng: np.random.Generator | None = None):
     """Episode indices in batches, shuffled when ``rng`` is given; each batch sorted, so it
-    reads the mapped file front to back."""
+    reads the record files front to back."""
     order = rng.permutation(indices) if rng is not None else indices
     for start in range(0, len(order), batch_size):
         yield np.sort(order[start:start + batch_size])

@@ -1,7 +1,7 @@
 """The `dynamics` stage: train the forward model on random pick-and-place data, then measure it
 against the simulator's own next states on held-out episodes.
 
-The training loop reads top to bottom: stream the data to mapped arrays, split by episode, fit
+The training loop reads top to bottom: stream the data to record files, split by episode, fit
 the normalization on the training split, Adam over teacher-forced episodes with early stopping
 on the validation loss, keep the best epoch. Then the held-out comparison (the model next to a
 "no motion" and a "rigid carry" predictor) and the batched prediction throughput a planner gets.
@@ -30,7 +30,7 @@ from workers.context import StageContext
 from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, ModelConfig, displacement_loss, save_model
 from workers.models.evaluation import errors, fit_patch_radius, rigid_prediction
 from workers.models.predictor import DEFAULT_CHUNK, DynamicsPredictor, pick_device
-from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_memmap
+from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_records
 from workers.plots import training_curve
 from workers.sim import ThreeBoxesConfig
 from workers.sim.action_space import PickPlaceActionSpace
@@ -58,8 +58,6 @@ class DynamicsConfig(StageConfig):
                                             "reference's Linear -> LayerNorm -> tanh over all 3N outputs")
     head_hidden: int = Field(32, ge=1, description="width of the per-particle heads' MLP")
     head_layers: int = Field(2, ge=1, description="hidden layers of the per-particle heads' MLP")
-    local_features: bool = Field(False, description="the per-particle heads also see each particle's own column of the "
-                                                    "last CNN layer (its neighbourhood along the particle sequence)")
     centroid_input: bool = Field(True, description="also feed the centroid's absolute position (where the world is not "
                                                    "translation invariant: the ground, DryCloth's rail)")
     output_scale_margin: float = Field(1.0, gt=0, description="the output scale starts at this times the training data's "
@@ -92,7 +90,6 @@ class DynamicsConfig(StageConfig):
             architecture=self.architecture, num_particles=num_particles, num_pickers=num_pickers,
             conv_channels=self.conv_channels, conv_layers=self.conv_layers, kernel_size=self.kernel_size,
             hidden_size=self.hidden_size, head=self.head, head_hidden=self.head_hidden, head_layers=self.head_layers,
-            local_features=self.local_features,
             centroid_input=self.centroid_input, position_scale=position_scale, displacement_scale=displacement_scale,
             action_low=self.env.action_bounds.low, action_high=self.env.action_bounds.high,
         )
@@ -118,11 +115,11 @@ class Dynamics(Stage):
         started = time.perf_counter()
 
         with tempfile.TemporaryDirectory(prefix="dynamics-") as scratch:
-            data = stream_to_memmap(ctx.input("data") / EPISODES_FILE, Path(scratch))
+            data = stream_to_records(ctx.input("data") / EPISODES_FILE, Path(scratch))
             self._check_data(data)
             train_idx, val_idx = split_episodes(data.num_episodes, c.val_fraction, rng)
             ctx.log(f"{data.num_episodes} episodes x {data.horizon} transitions of {data.num_particles} particles "
-                    f"({data.nbytes / 2**20:.1f} MiB mapped): {len(train_idx)} train, {len(val_idx)} held out")
+                    f"({data.nbytes / 2**20:.1f} MiB on disk): {len(train_idx)} train, {len(val_idx)} held out")
 
             model = DynamicsModel(self._model_config(data, train_idx)).to(device)
             optimizer = torch.optim.Adam(model.parameters(), lr=c.lr)
@@ -228,7 +225,7 @@ class Dynamics(Stage):
 
 
 def _batch(data: EpisodeArrays, idx: np.ndarray, device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
-    """Fancy indexing copies just these episodes out of the mapped files."""
+    """Just these episodes, read from the record files."""
     return torch.from_numpy(data.particles[idx]).to(device), torch.from_numpy(data.actions[idx]).to(device)
 
 
@@ -303,7 +300,7 @@ def _throughput(model: DynamicsModel, data: EpisodeArrays, idx: np.ndarray, c: D
     """Transitions per second of one batched prediction of a planning population from a
     held-out start state (uniform random action sequences; the weights do not change the cost)."""
     predictor = DynamicsPredictor(model, chunk_size=c.inference_chunk)
-    start = torch.tensor(data.particles[idx[0], 0], device=predictor.device)
+    start = torch.from_numpy(data.particles[int(idx[0])][0]).to(predictor.device)
     actions = torch.from_numpy(rng.uniform(-1, 1, (c.throughput_population, data.horizon, predictor.action_dim))
                                .astype(np.float32)).to(predictor.device)
     predictor.rollout(start, actions)  # warm-up: first calls allocate
