@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from workers.models.dynamics import DynamicsModel  # noqa: E402
-from workers.models.predictor import DynamicsPredictor, pick_device  # noqa: E402
+from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, pick_device  # noqa: E402
 from workers.sim import default_task_config, make_env  # noqa: E402
 from workers.sim.policies import random_action  # noqa: E402
 from workers.stages.dynamics import DynamicsConfig  # noqa: E402
@@ -67,17 +67,7 @@ def model_rate(predictor: DynamicsPredictor, start: np.ndarray, population: int,
     rng = np.random.default_rng(seed)
     actions = torch.from_numpy(rng.uniform(-1, 1, (population, horizon, predictor.action_dim)).astype(np.float32))
     actions, start_t = actions.to(predictor.device), torch.from_numpy(start).to(predictor.device)
-    predictor.rollout(start_t, actions)
-    best = float("inf")
-    for _ in range(repeats):
-        if predictor.device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        predictor.rollout(start_t, actions)
-        if predictor.device.type == "cuda":
-            torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - t0)
-    return population * horizon / best
+    return population * horizon / best_rollout_seconds(predictor, start_t, actions, repeats)
 
 
 def main() -> None:

@@ -8,6 +8,7 @@ into chunks only to bound memory (activations grow with population × particles)
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -65,3 +66,19 @@ class DynamicsPredictor:
             out = torch.cat([self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded.expand(len(chunk)))
                              for chunk in acts.split(self.chunk_size)])
         return out.cpu().numpy() if as_numpy else out
+
+
+def best_rollout_seconds(predictor: DynamicsPredictor, start: torch.Tensor, actions: torch.Tensor, repeats: int) -> float:
+    """Fastest of `repeats` timed rollouts after one warm-up (the first calls allocate); on CUDA
+    the clock waits for the device."""
+    predictor.rollout(start, actions)
+    best = float("inf")
+    for _ in range(repeats):
+        if predictor.device.type == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        predictor.rollout(start, actions)
+        if predictor.device.type == "cuda":
+            torch.cuda.synchronize()
+        best = min(best, time.perf_counter() - t0)
+    return best

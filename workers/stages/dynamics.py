@@ -29,7 +29,7 @@ from workers import peak_memory
 from workers.context import StageContext
 from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, ModelConfig, displacement_loss, save_model
 from workers.models.evaluation import errors, fit_patch_radius, rigid_prediction
-from workers.models.predictor import DEFAULT_CHUNK, DynamicsPredictor, pick_device
+from workers.models.predictor import DEFAULT_CHUNK, DynamicsPredictor, best_rollout_seconds, pick_device
 from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_records
 from workers.plots import training_curve
 from workers.sim import ThreeBoxesConfig
@@ -159,10 +159,9 @@ class Dynamics(Stage):
             throughput = _throughput(model, data, val_idx, c, rng)
             peak_mb = peak_memory.peak_rss_mb()  # now including the batched prediction of a population
 
-        training_curve(curves, ctx.output_dir / CURVE_FILE, ylabel=f"displacement loss ({c.loss}, position-scale units)",
-                       best_epoch=best_epoch,
-                       title=f"dynamics {c.architecture} on {c.env.task}: {len(train_idx)} train / {len(val_idx)} "
-                             f"held-out episodes")
+        training_curve(curves, ctx.output_dir / CURVE_FILE, ylabel=f"{c.loss} loss", best_epoch=best_epoch,
+                       title=f"dynamics {c.architecture}/{c.head} on {c.env.task}: {len(train_idx)} train / "
+                             f"{len(val_idx)} held-out episodes (loss in position-scale units)")
         one_step = heldout["one_step"]
         metrics = {
             "error_l2": one_step["model"]["l2"],
@@ -303,15 +302,6 @@ def _throughput(model: DynamicsModel, data: EpisodeArrays, idx: np.ndarray, c: D
     start = torch.from_numpy(data.particles[int(idx[0])][0]).to(predictor.device)
     actions = torch.from_numpy(rng.uniform(-1, 1, (c.throughput_population, data.horizon, predictor.action_dim))
                                .astype(np.float32)).to(predictor.device)
-    predictor.rollout(start, actions)  # warm-up: first calls allocate
-    best = math.inf
-    for _ in range(c.throughput_repeats):
-        if predictor.device.type == "cuda":
-            torch.cuda.synchronize()
-        t0 = time.perf_counter()
-        predictor.rollout(start, actions)
-        if predictor.device.type == "cuda":
-            torch.cuda.synchronize()
-        best = min(best, time.perf_counter() - t0)
+    best = best_rollout_seconds(predictor, start, actions, c.throughput_repeats)
     return {"population": c.throughput_population, "horizon": data.horizon, "seconds": best,
             "transitions_per_s": c.throughput_population * data.horizon / best, "device": str(predictor.device)}
