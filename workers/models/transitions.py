@@ -24,7 +24,7 @@ _ITEM_BYTES = np.dtype(np.float32).itemsize
 
 class EpisodeRecords:
     """A file of float32 records of one shape, one per episode, indexed like an array's first
-    axis (an int, or a sorted array of ints) and read from disk at each access."""
+    axis (an int, or an array of ints) and read from disk at each access."""
 
     def __init__(self, path: Path, count: int, record_shape: tuple[int, ...]):
         self.path = path
@@ -34,9 +34,6 @@ class EpisodeRecords:
     @property
     def nbytes(self) -> int:
         return int(np.prod(self.shape)) * _ITEM_BYTES
-
-    def __len__(self) -> int:
-        return self.shape[0]
 
     def __getitem__(self, index: int | np.ndarray) -> np.ndarray:
         if np.ndim(index) == 0:
