@@ -34,6 +34,10 @@ class StageContext:
     shard: Shard | None = None
     publish_progress: Callable[[float, float | None, str, dict[str, float]], None] = lambda *a: None
     publish_log: Callable[[str, str], None] = lambda level, msg: None
+    #: Resumable state of a long job: saved atomically where a retry of the same job (on any
+    #: worker) finds it; the runtime removes it once the job's output is published.
+    save_checkpoint: Callable[[bytes], None] = lambda data: None
+    load_checkpoint: Callable[[], bytes | None] = lambda: None
     cancelled: threading.Event = field(default_factory=threading.Event)
     min_progress_interval_s: float = 0.1
     _last_progress: float = field(default=0.0, repr=False)

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -26,6 +27,26 @@ def histogram(values: Sequence[float], path: Path, title: str, xlabel: str = "fi
     return path
 
 
+def comparison_histogram(groups: dict[str, Sequence[float]], path: Path, title: str,
+                         xlabel: str = "final normalized performance", bins: int = 20) -> Path:
+    """Overlaid histograms on shared bins, one per named group (e.g. kept vs all attempts)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    values = [v for group in groups.values() for v in group]
+    edges = np.histogram_bin_edges(values, bins=bins) if values else bins
+    for name, group in groups.items():
+        if len(group):
+            ax.hist(group, bins=edges, alpha=0.6, label=f"{name} (n={len(group)})", edgecolor="white")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("episodes")
+    ax.set_title(title, fontsize=9)
+    if values:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, ylabel: str = "loss",
                    best_epoch: int | None = None) -> Path:
     """One line per named curve over epochs (log scale: losses fall by orders of magnitude);
@@ -37,6 +58,51 @@ def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, y
         ax.axvline(best_epoch, color="grey", linestyle="--", linewidth=1, label=f"best (epoch {best_epoch})")
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
+             ylabel: str = "final normalized performance") -> Path:
+    """One box per named group, as the paper compares policies and datasets: quartiles, median,
+    whiskers at 1.5 IQR, outliers as points, and a marker at the mean (the tables report it)."""
+    if not groups:
+        raise ValueError("a box plot needs at least one group of values")
+    empty = [name for name, values in groups.items() if len(values) == 0]
+    if empty:
+        raise ValueError(f"no values to plot for: {', '.join(empty)}")
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.4 * len(groups) + 1.5), 4.0), dpi=110)
+    ax.boxplot([list(v) for v in groups.values()], showmeans=True, widths=0.6,
+               medianprops={"color": "#3b75af", "linewidth": 2},
+               meanprops={"marker": "D", "markerfacecolor": "#d9534f", "markeredgecolor": "#d9534f"})
+    ax.set_xticks(range(1, len(groups) + 1),
+                  [f"{name}\nn={len(values)}" for name, values in groups.items()], fontsize=8)
+    ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def learning_curve(curves: dict[str, tuple[Sequence[float], Sequence[float]]], path: Path, title: str,
+                   xlabel: str = "environment steps", ylabel: str = "normalized performance",
+                   best: tuple[float, float] | None = None) -> Path:
+    """Named (x, y) curves over environment steps (linear scale: performance, not a loss); a star
+    marks the checkpoint that was kept."""
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+    for name, (x, y) in curves.items():
+        ax.plot(x, y, label=name, marker="o" if len(x) <= 50 else None, markersize=3)
+    if best is not None:
+        ax.plot([best[0]], [best[1]], marker="*", markersize=12, color="#d62728", linestyle="none", label="kept")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)

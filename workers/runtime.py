@@ -40,10 +40,12 @@ from orchestrator.bus.messages import (
     json_safe,
 )
 from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session
-from orchestrator.store.artifacts import ArtifactStore
+from orchestrator.store.artifacts import ArtifactStore, checkpoint_key
 from workers.context import JobCancelled, MergeContext, StageContext
 from workers.stages import registry
 from workers.stages.base import Shard
+
+CHECKPOINT_FILE = "checkpoint.pt"
 
 log = logging.getLogger("mail.worker")
 
@@ -224,6 +226,7 @@ class Worker:
                 "attempt": job.attempt, "worker_id": self.worker_id, "code_version": self.code_versions[job.kind],
                 "metrics": metrics, "created": time.time(),
             }, replace=job.replace)
+            store.remove(checkpoint_key(job.output))
             result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id,
                                   status="succeeded", metrics=metrics)
         except JobCancelled as e:
@@ -255,6 +258,8 @@ class Worker:
             publish_progress=self._progress_publisher(job, shard_label),
             publish_log=self._log_publisher(job, shard_label),
             cancelled=cancelled, min_progress_interval_s=self.settings.progress_interval_s,
+            save_checkpoint=lambda data: store.write_file(checkpoint_key(job.output), CHECKPOINT_FILE, data),
+            load_checkpoint=lambda: store.read_file(checkpoint_key(job.output), CHECKPOINT_FILE),
         )
         if job.role == "merge":
             dirs = [store.local_path(loc) for loc in job.shard_locations]

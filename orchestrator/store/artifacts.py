@@ -47,6 +47,12 @@ def shard_key(kind: str, fingerprint: str, index: int) -> str:
     return safe_key(f"{shards_key(kind, fingerprint)}/{index:05d}")
 
 
+def checkpoint_key(output_key: str) -> str:
+    """Where a job writing `output_key` keeps its resumable checkpoint (outside the output, which
+    is only published when the job succeeds)."""
+    return safe_key(f"checkpoints/{output_key}")
+
+
 def run_key(run_id: str) -> str:
     return safe_key(f"runs/{run_id}")
 

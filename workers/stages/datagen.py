@@ -96,13 +96,13 @@ class EpisodeStage(Stage):
                 ts = env.reset(variant)
                 log.begin_episode(i, num_pickers=self.pickers, variant=variant.model_dump(mode="json"), seed=self.seed,
                                   morphology=f"{self.pickers} picker{'s' if self.pickers > 1 else ''}")
-                _observe(log, ts.observation, env)
+                log_observation(log, ts.observation, env)
                 for _ in range(self.horizon):
                     action = np.asarray(policy(env, rng), dtype=np.float64)
                     ts = env.step(action)
                     log.step(action, reward=float(ts.reward), performance=env.performance(),
                              normalized_performance=env.normalized_performance())
-                    _observe(log, ts.observation, env)
+                    log_observation(log, ts.observation, env)
                 finals.append(env.normalized_performance())
                 firsts.append(env.initial_performance)
                 log.end_episode(performance=env.performance(), normalized_performance=finals[-1])
@@ -127,7 +127,7 @@ class EpisodeStage(Stage):
         }
 
 
-def _observe(log: TrajectoryWriter, obs: dict[str, np.ndarray], env) -> None:
+def log_observation(log: TrajectoryWriter, obs: dict[str, np.ndarray], env) -> None:
     boxes = env.task.cfg.task == "three_boxes"
     log.observe(particles=obs["particles"], image=obs.get("image"), pickers=obs["pickers"],
                 objects=obs["particles"] if boxes else None)

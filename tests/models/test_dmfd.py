@@ -1,0 +1,203 @@
+"""DMfD's pieces on hand-made batches and real ThreeBoxes demonstrations: the loss terms, the
+augmentation, the buffer's pre-fill and the target critics' Polyak update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from pydantic import ValidationError
+
+from workers.context import StageContext
+from workers.models.dmfd import (
+    Agent, DMfDConfig, Dims, ReplayBuffer, TwinCritic, actor_losses, advantage_weights, episode_states, polyak_update,
+    prefill, random_shift,
+)
+from workers.models.image_policy import Actor, ImagePolicy, images_to_tensor, tanh_log_prob, atanh
+from workers.sim import default_task_config, make_env
+from workers.sim.variants import TaskVariant
+from workers.stages.base import Shard
+from workers.stages.datagen import EPISODES_FILE, Demo1p, EpisodesConfig
+from workers.trajlog import TrajectoryReader
+
+BOXES = default_task_config("three_boxes")
+SMALL = dict(env=BOXES, actor={"hidden": (16,), "encoder": {"conv_channels": 8}}, critic_hidden=(16,),
+             critic_encoder={"conv_channels": 8}, batch_size=4, buffer_size=64)
+
+
+def small(**overrides) -> DMfDConfig:
+    return DMfDConfig(**{**SMALL, **overrides})
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory) -> list:
+    """Four scripted one-picker ThreeBoxes episodes, written and read back as the stage reads them."""
+    out = tmp_path_factory.mktemp("demo1p")
+    cfg = EpisodesConfig(env=BOXES, episodes=4)
+    ctx = StageContext(config=cfg, seed=0, run_id="r", stage="demo1p", job_id="j", output_dir=out, inputs={},
+                       input_metrics={}, shard=Shard(0, 1, {"start": 0, "stop": 4}))
+    Demo1p(cfg).run(ctx)
+    with TrajectoryReader(out / EPISODES_FILE) as reader:
+        return list(reader.episodes())
+
+
+def _batch(n: int = 4, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return torch.rand(n, 3, 32, 32, generator=g), torch.rand(n, 12, generator=g)
+
+
+def test_actor_loss_mixes_the_two_terms_with_the_configured_weight():
+    torch.manual_seed(0)
+    images, states = _batch()
+    actions = torch.rand(4, 6) * 2 - 1
+    for w_e in (0.0, 0.1, 0.7):
+        cfg = small(exploration_weight=w_e)
+        actor, critic = Actor(cfg.policy_config()), TwinCritic(cfg, 12, 6).requires_grad_(False)
+        features = critic.encoder(images)
+        torch.manual_seed(1)
+        out = actor_losses(actor, critic, actor.encoder.convs(images), features, states, actions, cfg)
+        assert out["weights"].sum().item() == pytest.approx(1.0, abs=1e-6)
+        assert out["loss"].item() == pytest.approx(((1 - w_e) * out["l_a"] + w_e * out["l_e"]).item(), rel=1e-5)
+    sac = small(demos="none", exploration_weight=0.1)
+    assert sac.effective_exploration_weight == 1.0 and sac.demo_weights == {}
+
+
+def test_a_buffer_action_that_beats_the_policy_gets_more_weight_and_more_likelihood():
+    weights = advantage_weights(torch.tensor([2.0, 0.0, -1.0]), torch.tensor([0.0, 0.0, 0.0]), temperature=2.0)
+    assert weights[0] > weights[1] > weights[2]
+    assert (weights[0] / weights[1]).item() == pytest.approx(np.exp(1.0), rel=1e-5)
+
+    # A critic that values pick x (action dim 0): Q = 5 (a_0 + 1), whatever the image and state.
+    cfg = small(exploration_weight=0.0, critic_hidden=(1,))
+    critic = TwinCritic(cfg, 12, 6)
+    with torch.no_grad():
+        for q in (critic.q1, critic.q2):
+            q[0].weight.zero_()
+            q[0].weight[0, cfg.critic_encoder.feature_dim + 12] = 1.0
+            q[0].bias.fill_(1.0)
+            q[2].weight.fill_(5.0)
+            q[2].bias.zero_()
+    critic.requires_grad_(False)
+    torch.manual_seed(0)
+    actor = Actor(cfg.policy_config())
+    image = torch.rand(1, 3, 32, 32).expand(2, -1, -1, -1)  # one observation, two buffer actions
+    states = torch.zeros(2, 12)
+    good, bad = [0.8] + [0.0] * 5, [-0.8] + [0.0] * 5
+    actions = torch.tensor([good, bad])
+    features = critic.encoder(image)
+
+    def log_likelihoods() -> torch.Tensor:
+        with torch.no_grad():
+            return tanh_log_prob(actor.distribution(image), atanh(actions))
+
+    before = log_likelihoods()
+    out = actor_losses(actor, critic, actor.encoder.convs(image), features, states, actions, cfg)
+    assert out["weights"][0] > 0.9 > 0.1 > out["weights"][1]
+    optimizer = torch.optim.SGD(actor.parameters(), lr=0.05)
+    optimizer.zero_grad()
+    out["loss"].backward()
+    optimizer.step()
+    after = log_likelihoods()
+    assert after[0] > before[0] and after[0] - before[0] > after[1] - before[1]
+
+
+def test_augmentation_crops_the_replicate_padded_image_at_seeded_random_offsets():
+    images, _ = _batch(8)
+    out = random_shift(images, 2, torch.Generator().manual_seed(3))
+    assert out.shape == images.shape
+    padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
+    offsets = []
+    for b in range(8):
+        found = [(dy, dx) for dy in range(5) for dx in range(5) if torch.equal(out[b], padded[b, :, dy:dy + 32, dx:dx + 32])]
+        assert found, f"image {b} is no crop of its padded image"
+        offsets.append(found[0])
+    assert len(set(offsets)) > 1
+    assert torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(3)))
+    assert not torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(4)))
+    assert torch.equal(random_shift(images, 0, torch.Generator()), images)
+
+
+def test_prefill_stores_every_demo_transition_with_the_env_state(demos):
+    cfg = small(buffer_size=100)
+    buffer = ReplayBuffer(cfg.buffer_size, 32, 12, 6)
+    added = prefill(buffer, demos, cfg, key_point_ids=(0, 1, 2))
+    assert added == buffer.size == sum(e.num_steps for e in demos) == 12
+    assert buffer.demo[:12].all() and not buffer.demo[12:].any()
+    first = demos[0]
+    np.testing.assert_array_equal(buffer.images[:3], first.images[:3])
+    np.testing.assert_array_equal(buffer.next_images[:3], first.images[1:])
+    np.testing.assert_allclose(buffer.actions[:3], first.actions)
+    np.testing.assert_allclose(buffer.rewards[:3], first.normalized_performance, rtol=1e-6)
+    assert buffer.dones[:3].tolist() == [0.0, 0.0, 1.0]
+    # The state rebuilt from the logged particles and pickers is the environment's observation.
+    with make_env(BOXES, 1) as env:
+        ts = env.reset(TaskVariant.model_validate(first.variant))
+        truth = [ts.observation["state"]] + [env.step(a.astype(np.float64)).observation["state"] for a in first.actions]
+    np.testing.assert_allclose(episode_states(first, (0, 1, 2)), np.array(truth), atol=1e-5)
+    np.testing.assert_allclose(buffer.states[:3], np.array(truth[:3]), atol=1e-5)
+    raw = small(reward="performance", reward_scale=10.0)
+    again = ReplayBuffer(100, 32, 12, 6)
+    prefill(again, demos[:1], raw, (0, 1, 2))
+    np.testing.assert_allclose(again.rewards[:3], 10.0 * first.rewards, rtol=1e-6)
+
+
+def test_buffer_is_a_ring_and_its_state_round_trips():
+    buffer = ReplayBuffer(3, 32, 12, 6)
+    for i in range(5):
+        buffer.add(np.full((32, 32, 3), i, np.uint8), np.full(12, i), np.zeros(6), float(i), np.zeros((32, 32, 3), np.uint8),
+                   np.zeros(12), False)
+    assert buffer.size == 3 and sorted(buffer.rewards.tolist()) == [2.0, 3.0, 4.0]
+    other = ReplayBuffer(3, 32, 12, 6)
+    other.load_state_dict(buffer.state_dict())
+    assert other.cursor == buffer.cursor and np.array_equal(other.images, buffer.images)
+
+
+def test_polyak_moves_the_target_by_one_minus_polyak():
+    cfg = small()
+    source, target = TwinCritic(cfg, 12, 6), TwinCritic(cfg, 12, 6)
+    before = [p.detach().clone() for p in target.parameters()]
+    polyak_update(target, source, 0.995)
+    for t, b, s in zip(target.parameters(), before, source.parameters()):
+        torch.testing.assert_close(t, 0.995 * b + 0.005 * s)
+
+
+def test_an_update_changes_the_critic_the_actor_head_and_the_target(demos):
+    cfg = small(buffer_size=100)
+    agent = Agent(cfg, Dims(12, 6), seed=0, device=torch.device("cpu"))
+    buffer = ReplayBuffer(100, 32, 12, 6)
+    prefill(buffer, demos, cfg, (0, 1, 2))
+    snapshot = {name: {k: v.clone() for k, v in m.state_dict().items()}
+                for name, m in (("actor", agent.actor), ("critic", agent.critic), ("target", agent.target))}
+    losses = agent.update(buffer)
+    assert all(np.isfinite(v) for v in losses.values()) and agent.updates == 1
+    for name, m in (("actor", agent.actor), ("critic", agent.critic), ("target", agent.target)):
+        assert any(not torch.equal(v, snapshot[name][k]) for k, v in m.state_dict().items()), name
+    # tied conv layers: the actor's are the critic's
+    assert agent.actor.encoder.convs is agent.critic.encoder.convs
+
+
+def test_image_policy_saves_loads_and_acts_deterministically(tmp_path):
+    policy = ImagePolicy.untrained(small().policy_config(), seed=1)
+    images = np.random.default_rng(0).integers(0, 256, (3, 32, 32, 3), dtype=np.uint8)
+    actions = policy.act(images)
+    assert actions.shape == (3, 6) and np.all(np.abs(actions) <= 1)
+    np.testing.assert_allclose(policy.act(images[0]), actions[0], atol=1e-6)
+    np.testing.assert_array_equal(policy.act(images), actions)
+    policy.save(tmp_path)
+    loaded = ImagePolicy.load(tmp_path)
+    assert (loaded.num_pickers, loaded.image_size, loaded.action_dim) == (1, 32, 6)
+    np.testing.assert_allclose(loaded.act(images), actions, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"\(32, 32, 3\)"):
+        policy.act(np.zeros((16, 16, 3), np.uint8))
+    with pytest.raises(ValueError, match="uint8"):
+        images_to_tensor(np.zeros((1, 32, 32, 3), np.float32))
+
+
+def test_teacher_demonstrations_and_bad_mixtures_are_refused():
+    with pytest.raises(ValidationError, match="teacher"):
+        DMfDConfig(demos="teacher")
+    with pytest.raises(ValidationError, match="positive"):
+        DMfDConfig(demos={"student": 0.5, "demo1p": 0.0})
+    with pytest.raises(ValidationError, match="none"):
+        DMfDConfig(demos={"student": 1.0, "none": 1.0})
+    assert DMfDConfig(demos={"student": 3, "demo1p": 1}).demo_weights == {"student": 0.75, "demo1p": 0.25}

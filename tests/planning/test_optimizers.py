@@ -1,0 +1,70 @@
+"""The optimizers on problems whose answer is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from workers.planning.optimizers import CEMConfig, CMAESConfig, MPPIConfig, RandomConfig, optimize
+
+TARGET = np.array([[0.3, -0.5, 0.8], [-0.2, 0.1, 0.6]])
+
+
+def quadratic(target: np.ndarray, seen: list | None = None):
+    def cost(samples: np.ndarray) -> np.ndarray:
+        if seen is not None:
+            seen.append(samples.copy())
+        return ((samples - target) ** 2).sum(axis=(1, 2))
+    return cost
+
+
+def test_cem_finds_the_optimum_of_a_quadratic():
+    plan = optimize(CEMConfig(), quadratic(TARGET), 2, 3, population=300, iterations=15, rng=np.random.default_rng(0))
+    assert np.abs(plan.actions - TARGET).max() < 0.02
+    assert np.abs(plan.mean - TARGET).max() < 0.02
+    assert plan.evaluations == 300 * 15
+    assert plan.costs_by_iteration == sorted(plan.costs_by_iteration, reverse=True)
+    assert plan.costs_by_iteration[-1] < plan.costs_by_iteration[0]
+
+
+@pytest.mark.parametrize("cfg", [CEMConfig(), MPPIConfig(), CMAESConfig(), RandomConfig()], ids=lambda c: c.name)
+def test_every_candidate_respects_the_action_bounds(cfg):
+    """The optimum lies outside the box: every sample stays inside, the answer is on the boundary."""
+    outside = np.array([[1.6, -2.0, 0.0]])
+    seen: list[np.ndarray] = []
+    plan = optimize(cfg, quadratic(outside, seen), 1, 3, population=200, iterations=8, rng=np.random.default_rng(1))
+    samples = np.concatenate(seen)
+    assert samples.min() >= -1.0 and samples.max() <= 1.0
+    assert plan.actions.min() >= -1.0 and plan.actions.max() <= 1.0
+    if cfg.name != "random":
+        assert plan.actions[0, 0] > 0.9 and plan.actions[0, 1] < -0.9
+
+
+@pytest.mark.parametrize("cfg", [CEMConfig(), MPPIConfig(), CMAESConfig(), RandomConfig()], ids=lambda c: c.name)
+def test_optimizers_are_seeded(cfg):
+    def run(seed):
+        return optimize(cfg, quadratic(TARGET), 2, 3, population=50, iterations=3, rng=np.random.default_rng(seed))
+    a, b, c = run(7), run(7), run(8)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert a.cost == b.cost
+    assert not np.array_equal(a.actions, c.actions)
+
+
+def test_guided_search_beats_random_sampling_at_the_same_budget():
+    costs = {}
+    for cfg in (CEMConfig(), MPPIConfig(), CMAESConfig(), RandomConfig()):
+        costs[cfg.name] = optimize(cfg, quadratic(TARGET), 2, 3, population=100, iterations=10,
+                                   rng=np.random.default_rng(3)).cost
+    assert max(costs["cem"], costs["mppi"], costs["cmaes"]) < costs["random"], costs
+
+
+def test_a_warm_start_is_used():
+    """Started at the optimum with a tiny spread, one iteration lands next to it."""
+    plan = optimize(CEMConfig(), quadratic(TARGET), 2, 3, population=10, iterations=1, rng=np.random.default_rng(0),
+                    mean=TARGET, std=np.full(TARGET.shape, 1e-3))
+    assert np.abs(plan.actions - TARGET).max() < 0.01
+
+
+def test_bad_sizes_are_refused():
+    with pytest.raises(ValueError, match="population"):
+        optimize(CEMConfig(), quadratic(TARGET), 2, 3, population=0, iterations=1, rng=np.random.default_rng(0))

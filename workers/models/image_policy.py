@@ -1,0 +1,229 @@
+"""The image policy DMfD trains, as every later stage uses it: RGB image in, pick-and-place action out.
+
+The networks follow the reference implementation of DMfD: a small 2D CNN (one stride-2 conv,
+then stride-1 convs, leaky ReLU) flattened into a Linear -> LayerNorm -> tanh feature vector, and
+an MLP actor whose mean goes through tanh, with a state-independent log standard deviation. The
+critics (in `workers.models.dmfd`) reuse `ImageEncoder` and `mlp`.
+
+`ImagePolicy` is the stable interface for the evaluate and deploy stages: ``ImagePolicy.load(dir)``
+reads ``policy.pt`` (a state dict, ``torch.load(..., weights_only=True)``) and ``policy.json``
+(the `PolicyConfig` that rebuilds the network); ``act`` is deterministic (tanh of the mean) and
+never augments the image.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+from torch import nn
+
+WEIGHTS_FILE = "policy.pt"
+CONFIG_FILE = "policy.json"
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class EncoderConfig(_Frozen):
+    """The image encoder shared by the actor and the critics (each has its own weights)."""
+
+    conv_channels: int = Field(32, ge=1, description="channels of every conv layer (the reference: 32)")
+    conv_layers: int = Field(4, ge=1, description="conv layers, the first with stride 2 (the reference: 4)")
+    kernel_size: int = Field(3, ge=1)
+    feature_dim: int = Field(50, ge=1, description="size of the Linear -> LayerNorm -> tanh feature vector")
+    leaky_slope: float = Field(0.01, ge=0, description="negative slope of the leaky ReLUs")
+
+
+class ActorConfig(_Frozen):
+    encoder: EncoderConfig = EncoderConfig()
+    hidden: tuple[int, ...] = Field(
+        (256, 256), min_length=1,
+        description="actor MLP widths; the paper uses (1024, 1024), 256 keeps an update on 2 CPU cores fast enough "
+                    "for an environment step every few hundred ms")
+    log_std_min: float = Field(-6.0, description="the learned log std is clamped to [log_std_min, log_std_max]")
+    log_std_max: float = Field(0.0)
+    init_log_std: float = Field(-1.0, description="starting log std (exploration noise before any update)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ActorConfig:
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(f"log_std_min {self.log_std_min} must be below log_std_max {self.log_std_max}")
+        if not self.log_std_min <= self.init_log_std <= self.log_std_max:
+            raise ValueError(f"init_log_std {self.init_log_std} must lie in [{self.log_std_min}, {self.log_std_max}]")
+        return self
+
+
+class PolicyConfig(_Frozen):
+    """Everything `policy.json` holds: what rebuilds the actor and what it expects."""
+
+    num_pickers: int = Field(ge=1)
+    image_size: int = Field(32, ge=8, description="square RGB images of this side, in pixels")
+    task: str = Field("", description="the task it was trained on (informational)")
+    actor: ActorConfig = ActorConfig()
+
+    @property
+    def action_dim(self) -> int:
+        return 6 * self.num_pickers
+
+
+def images_to_tensor(images: np.ndarray | torch.Tensor, device: torch.device | str = "cpu") -> torch.Tensor:
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1], the networks' input."""
+    x = torch.as_tensor(images, device=device)
+    if x.dtype != torch.uint8 or x.ndim != 4 or x.shape[-1] != 3:
+        raise ValueError(f"images must be uint8 of shape (B, H, W, 3), got {x.dtype} {tuple(x.shape)}")
+    return x.permute(0, 3, 1, 2).float().div_(255.0)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    """Linear layers of these sizes with ReLU between them (none after the last)."""
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+class ImageEncoder(nn.Module):
+    def __init__(self, cfg: EncoderConfig, image_size: int):
+        super().__init__()
+        convs: list[nn.Module] = []
+        channels = 3
+        for i in range(cfg.conv_layers):
+            convs += [nn.Conv2d(channels, cfg.conv_channels, cfg.kernel_size, stride=2 if i == 0 else 1),
+                      nn.LeakyReLU(cfg.leaky_slope)]
+            channels = cfg.conv_channels
+        self.convs = nn.Sequential(*convs, nn.Flatten())
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, 3, image_size, image_size)).shape[1]
+        self.head = nn.Sequential(nn.Linear(flat, cfg.feature_dim), nn.LayerNorm(cfg.feature_dim), nn.Tanh())
+        self.feature_dim = cfg.feature_dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 3, H, W) in [0, 1] -> (B, feature_dim) in [-1, 1]."""
+        return self.head(self.convs(x))
+
+
+class Actor(nn.Module):
+    """A Gaussian in pre-tanh space whose tanh is the normalized action."""
+
+    def __init__(self, cfg: PolicyConfig):
+        super().__init__()
+        a = cfg.actor
+        self.cfg = cfg
+        self.encoder = ImageEncoder(a.encoder, cfg.image_size)
+        self.trunk = mlp([a.encoder.feature_dim, *a.hidden, cfg.action_dim])
+        self.log_std = nn.Parameter(torch.full((cfg.action_dim,), a.init_log_std))
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Images (B, 3, H, W) -> pre-tanh mean (B, A) and log std (A,), clamped."""
+        return self.from_conv(self.encoder.convs(x))
+
+    def from_conv(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The same from the encoder's flattened conv output (training shares it with the critics)."""
+        a = self.cfg.actor
+        return self.trunk(self.encoder.head(conv)), self.log_std.clamp(a.log_std_min, a.log_std_max)
+
+    def distribution(self, x: torch.Tensor) -> torch.distributions.Normal:
+        return _normal(*self(x))
+
+    def distribution_from_conv(self, conv: torch.Tensor) -> torch.distributions.Normal:
+        return _normal(*self.from_conv(conv))
+
+
+def _normal(mean: torch.Tensor, log_std: torch.Tensor) -> torch.distributions.Normal:
+    return torch.distributions.Normal(mean, log_std.exp().expand_as(mean))
+
+
+def tanh_log_prob(dist: torch.distributions.Normal, pre_tanh: torch.Tensor) -> torch.Tensor:
+    """log pi(a) of a = tanh(u), u ~ dist, summed over action dimensions (the change of variables
+    subtracts log(1 - tanh(u)^2), written stably as 2 (log 2 - u - softplus(-2u)))."""
+    correction = 2.0 * (np.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
+    return (dist.log_prob(pre_tanh) - correction).sum(-1)
+
+
+def atanh(actions: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
+    """The pre-tanh value of actions in [-1, 1], clipped just inside so the edges stay finite."""
+    return torch.atanh(actions.clamp(-1.0 + eps, 1.0 - eps))
+
+
+class ImagePolicy:
+    """The trained (or an untrained) actor, acting deterministically on uint8 images."""
+
+    def __init__(self, actor: Actor, device: torch.device | str = "cpu"):
+        self.device = torch.device(device)
+        self.actor = actor.to(self.device).eval()
+        self.config: PolicyConfig = actor.cfg
+
+    @classmethod
+    def untrained(cls, config: PolicyConfig, seed: int = 0, device: str = "cpu") -> ImagePolicy:
+        """Freshly initialized weights, seeded (for tests and as training's starting point)."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            actor = Actor(config)
+        return cls(actor, device)
+
+    @classmethod
+    def load(cls, directory: str | Path, device: str = "cpu") -> ImagePolicy:
+        """From a directory holding ``policy.pt`` and ``policy.json`` (the dmfd stage's output)."""
+        directory = Path(directory)
+        for name in (WEIGHTS_FILE, CONFIG_FILE):
+            if not (directory / name).is_file():
+                raise FileNotFoundError(f"no {name} in {directory}: not a saved image policy")
+        cfg = PolicyConfig.model_validate_json((directory / CONFIG_FILE).read_text())
+        actor = Actor(cfg)
+        actor.load_state_dict(torch.load(directory / WEIGHTS_FILE, map_location="cpu", weights_only=True))
+        return cls(actor, device)
+
+    def save(self, directory: Path) -> None:
+        """Both files, each written under a temporary name and renamed into place."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().cpu() for k, v in self.actor.state_dict().items()}
+        _atomic_write(directory / WEIGHTS_FILE, lambda f: torch.save(state, f))
+        text = self.config.model_dump_json(indent=2).encode()
+        _atomic_write(directory / CONFIG_FILE, lambda f: f.write(text))
+
+    @property
+    def num_pickers(self) -> int:
+        return self.config.num_pickers
+
+    @property
+    def image_size(self) -> int:
+        return self.config.image_size
+
+    @property
+    def action_dim(self) -> int:
+        return self.config.action_dim
+
+    def act(self, images: np.ndarray) -> np.ndarray:
+        """(H, W, 3) or (B, H, W, 3) uint8 -> (A,) or (B, A) in [-1, 1]: tanh of the mean."""
+        images = np.asarray(images)
+        single = images.ndim == 3
+        batch = images[None] if single else images
+        if batch.ndim != 4 or batch.shape[1:] != (self.image_size, self.image_size, 3):
+            raise ValueError(f"this policy takes uint8 images of shape ({self.image_size}, {self.image_size}, 3), "
+                             f"got {images.dtype} {images.shape}")
+        with torch.inference_mode():
+            mean, _ = self.actor(images_to_tensor(batch, self.device))
+            actions = torch.tanh(mean).cpu().numpy().astype(np.float64)
+        return actions[0] if single else actions
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,1 @@
+"""Planning over learned or true dynamics: optimizers, costs, forward models, demo conversion."""

@@ -1,0 +1,145 @@
+"""Indirect trajectory optimization: one teacher demonstration -> the student's action sequence.
+
+The teacher (n pickers) shows what should happen to the object; the student (m pickers) cannot
+copy its actions, but it can search for its own actions whose predicted outcome matches the
+teacher's object states. Two schedules:
+
+- ``mpc`` (the reference's): at every real step plan ``planning_horizon`` steps ahead from the
+  true simulator's state, execute the first action, shift the search distribution by one step
+  and plan again;
+- ``open_loop``: plan the whole student horizon once from the initial state.
+
+With n <= m nothing needs optimizing: the student does the teacher's actions with its extra
+pickers idle (the paper's padding trick).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from workers.planning.costs import CostConfig, step_weights
+from workers.planning.models import ForwardModel, Objective, PlanStart
+from workers.planning.optimizers import CEMConfig, OptimizerConfig, optimize
+from workers.sim.env import PickPlaceEnv
+from workers.sim.policies.base import noop_action
+from workers.sim.variants import TaskVariant
+
+#: Interactions (candidate action steps evaluated) and CEM iterations per plan, per task. The
+#: cloth budgets are the paper's; ThreeBoxes' (not given there) is sized like ClothFold's.
+PAPER_BUDGETS: dict[str, tuple[int, int]] = {"dry_cloth": (32_000, 1), "cloth_fold": (15_000, 2),
+                                             "three_boxes": (15_000, 2)}
+
+
+class PlannerConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    mode: Literal["mpc", "open_loop"] = Field("mpc", description="mpc: replan after every executed step from the "
+                                                                 "true state; open_loop: plan the whole horizon once")
+    planning_horizon: int = Field(2, ge=1, description="steps planned ahead in mpc mode (the reference: 2)")
+    budget: int | None = Field(None, ge=1, description="interactions per plan (population x iterations x planned "
+                                                       "steps); default: the paper's for the task")
+    iterations: int | None = Field(None, ge=1, description="optimizer iterations per plan; default: the paper's")
+    optimizer: OptimizerConfig = Field(default_factory=CEMConfig, description="cem, cmaes, mppi or random")
+    cost: CostConfig = Field(default_factory=CostConfig)
+    match_intermediate: bool = Field(False, description="multiple shooting: student step h is matched to the "
+                                                        "teacher's state at the same fraction of its demo, not "
+                                                        "only to the final state")
+
+    def budget_for(self, task: str) -> tuple[int, int]:
+        budget, iterations = PAPER_BUDGETS[task]
+        return self.budget or budget, self.iterations or iterations
+
+    def population(self, task: str, steps: int) -> tuple[int, int]:
+        """Population and iterations of one plan over `steps` steps: budget ÷ iterations ÷ steps."""
+        budget, iterations = self.budget_for(task)
+        return max(1, budget // (iterations * steps)), iterations
+
+
+@dataclass
+class Conversion:
+    actions: np.ndarray  # (H, 6m) the student's action sequence
+    seconds: float  # optimizing (and, in mpc, executing) it
+    evaluations: int = 0  # candidate sequences scored
+    plan_costs: list[float] = field(default_factory=list)  # best predicted cost of each plan
+    optimized: bool = True  # False: the teacher's actions padded with idle pickers
+
+
+def student_goals(teacher_states: np.ndarray, horizon: int, match_intermediate: bool) -> np.ndarray:
+    """(T+1, N, 3) teacher states -> (horizon, N, 3): the state wanted after each student step.
+    Without intermediate matching every step aims at the final state (the reference's cost sums
+    the distance to it over the planned steps)."""
+    t_steps = len(teacher_states) - 1
+    if not match_intermediate:
+        return np.repeat(teacher_states[-1:], horizon, axis=0)
+    picks = [min(t_steps, math.ceil(h * t_steps / horizon)) for h in range(1, horizon + 1)]
+    return teacher_states[picks]
+
+
+def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlaceEnv, model: ForwardModel,
+                 cfg: PlannerConfig, rng: np.random.Generator) -> Conversion:
+    """Optimize the student's (``env``'s pickers) actions for one teacher demo. ``env`` is the
+    true simulator the mpc schedule executes in; ``model`` scores candidates."""
+    started = time.perf_counter()
+    horizon, action_dim, task = env.horizon, 6 * env.num_pickers, env.task.cfg.task
+    goals = student_goals(np.asarray(teacher_states, dtype=np.float64), horizon, cfg.match_intermediate)
+    particles = env.reset(variant).observation["particles"]
+    executed: list[np.ndarray] = []
+    result = Conversion(np.zeros((0, action_dim)), 0.0)
+    mean = std = None
+    steps = horizon if cfg.mode == "open_loop" else min(cfg.planning_horizon, horizon)
+    while len(executed) < horizon:
+        t = len(executed)
+        steps = min(steps, horizon - t)
+        population, iterations = cfg.population(task, steps)
+        if mean is not None:
+            mean, std = mean[:steps], std[:steps]
+        start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))
+        objective = Objective(goals[t:t + steps], step_weights(cfg.cost.steps, steps), cfg.cost.distance)
+        plan = optimize(cfg.optimizer, lambda a: model.costs(start, a, objective), steps, action_dim, population,
+                        iterations, rng, mean, std)
+        result.evaluations += plan.evaluations
+        result.plan_costs.append(plan.cost)
+        if cfg.mode == "open_loop":
+            executed.extend(plan.actions)
+            break
+        executed.append(plan.actions[0])
+        particles = env.step(plan.actions[0]).observation["particles"]
+        mean, std = _shifted(plan.mean, plan.std, cfg)
+    result.actions = np.asarray(executed)
+    result.seconds = time.perf_counter() - started
+    return result
+
+
+def _shifted(mean: np.ndarray, std: np.ndarray, cfg: PlannerConfig) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Warm start for the next plan: drop the executed step, a fresh distribution for the new last step."""
+    init_std = getattr(cfg.optimizer, "init_std", 1.0)
+    if len(mean) < 2:
+        return None, None
+    return (np.concatenate([mean[1:], np.zeros_like(mean[:1])]),
+            np.concatenate([std[1:], np.full_like(std[:1], init_std)]))
+
+
+def padded_teacher_actions(teacher_actions: np.ndarray, variant: TaskVariant, env: PickPlaceEnv) -> Conversion:
+    """n <= m: the student's first n pickers do the teacher's actions, the others pick and place
+    where nothing can be grasped. The idle point depends on the state, so the actions are built
+    while stepping ``env``."""
+    started = time.perf_counter()
+    n = teacher_actions.shape[-1] // 6
+    m = env.num_pickers
+    if n > m:
+        raise ValueError(f"a teacher with {n} pickers cannot be padded to a student with {m}")
+    env.reset(variant)
+    out = []
+    for action in teacher_actions:
+        idle = noop_action(env)
+        picks, places = idle[: 3 * m].reshape(m, 3), idle[3 * m:].reshape(m, 3)
+        picks[:n], places[:n] = action[: 3 * n].reshape(n, 3), action[3 * n:].reshape(n, 3)
+        out.append(np.concatenate([picks.ravel(), places.ravel()]))
+        env.step(out[-1])
+    return Conversion(np.asarray(out), time.perf_counter() - started, optimized=False)

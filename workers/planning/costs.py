@@ -1,0 +1,47 @@
+"""How far a predicted object trajectory is from the teacher's: the conversion's objective.
+
+The teacher and the student act on the same object, so particle i of the prediction and
+particle i of the teacher's state are the same particle (known correspondence): the default
+distance is the mean per-particle Euclidean distance. ``chamfer`` drops the correspondence
+(symmetric nearest-neighbour distance), for objects whose particles cannot be matched.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+Steps = Literal["final", "all"]
+Distance = Literal["l2", "chamfer"]
+
+
+class CostConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    steps: Steps = Field("all", description="all: sum over the planned steps of the distance to the goal (the "
+                                            "reference's); final: the last planned state only")
+    distance: Distance = Field("l2", description="l2: mean per-particle distance, known correspondence; chamfer: "
+                                                 "symmetric nearest-neighbour distance")
+
+
+def step_weights(steps: Steps, horizon: int) -> np.ndarray:
+    w = np.zeros(horizon) if steps == "final" else np.ones(horizon)
+    w[-1] = 1.0
+    return w
+
+
+def distances(predicted: torch.Tensor, goals: torch.Tensor, distance: Distance) -> torch.Tensor:
+    """(P, H, N, 3) predictions and (H, N, 3) goals -> (P, H) distances."""
+    if distance == "l2":
+        return (predicted - goals).norm(dim=-1).mean(dim=-1)
+    pairwise = torch.cdist(predicted.flatten(0, 1), goals.expand(predicted.shape[0], *goals.shape).flatten(0, 1))
+    chamfer = pairwise.min(dim=-1).values.mean(dim=-1) + pairwise.min(dim=-2).values.mean(dim=-1)
+    return (0.5 * chamfer).reshape(predicted.shape[:2])
+
+
+def trajectory_cost(predicted: torch.Tensor, goals: torch.Tensor, weights: torch.Tensor, distance: Distance) -> torch.Tensor:
+    """Weighted sum over steps of the distance to each step's goal: (P, H, N, 3) -> (P,)."""
+    return distances(predicted, goals, distance) @ weights

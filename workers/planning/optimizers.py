@@ -1,0 +1,163 @@
+"""Sampling-based optimizers over action sequences, all driven by one batched cost function.
+
+Every optimizer sees the same problem: minimize ``cost(actions)`` over action sequences of shape
+(H, A) in the normalized box [−1, 1]^(H·A), given a budget of candidate evaluations. The cost
+function takes a whole population (P, H, A) at once: that is what lets the learned dynamics score
+thousands of candidates in one batched call. Each returns the best candidate it evaluated and
+the search distribution it ended with (MPC warm-starts the next plan from it, shifted).
+
+- ``cem``: sample a Gaussian, keep the lowest-cost elites, refit mean and variance to them;
+- ``mppi``: move the mean to the cost-softmax-weighted average of the samples (fixed noise);
+- ``cmaes``: the ``cma`` package's CMA-ES, its population fed to the same batched cost;
+- ``random``: uniform samples in the box, the best one kept (the lower bound).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Annotated, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+CostFn = Callable[[np.ndarray], np.ndarray]
+"""(P, H, A) candidate action sequences -> (P,) costs."""
+
+
+class _Optimizer(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    init_std: float = Field(math.sqrt(0.5), gt=0, description="standard deviation of the first search distribution "
+                                                              "(the reference: variance 0.5 around mean 0)")
+    min_std: float = Field(0.0, ge=0, description="floor on the refitted standard deviation (keeps some exploration)")
+
+
+class CEMConfig(_Optimizer):
+    name: Literal["cem"] = "cem"
+    elite_fraction: float = Field(0.1, gt=0, le=1, description="share of each population kept as elites")
+
+
+class MPPIConfig(_Optimizer):
+    name: Literal["mppi"] = "mppi"
+    temperature: float = Field(0.1, gt=0, description="softmax temperature, in units of the population's cost "
+                                                      "standard deviation (so one value fits every task's cost scale)")
+
+
+class CMAESConfig(_Optimizer):
+    name: Literal["cmaes"] = "cmaes"
+    bound_penalty: float = Field(1.0, ge=0, description="weight of the squared distance outside [-1, 1] added to a "
+                                                        "clipped candidate's cost when CMA-ES is told it")
+
+
+class RandomConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: Literal["random"] = "random"
+
+
+OptimizerConfig = Annotated[Union[CEMConfig, MPPIConfig, CMAESConfig, RandomConfig], Field(discriminator="name")]
+
+
+@dataclass
+class Plan:
+    actions: np.ndarray  # (H, A) the best candidate evaluated
+    cost: float
+    mean: np.ndarray  # (H, A) the final search distribution
+    std: np.ndarray  # (H, A)
+    evaluations: int
+    costs_by_iteration: list[float]  # best cost so far after each iteration
+
+
+def optimize(cfg: OptimizerConfig, cost: CostFn, horizon: int, action_dim: int, population: int, iterations: int,
+             rng: np.random.Generator, mean: np.ndarray | None = None, std: np.ndarray | None = None) -> Plan:
+    """Run `cfg`'s optimizer for `iterations` rounds of `population` candidates. `mean`/`std`
+    (H, A) warm-start the search distribution; they default to 0 and ``cfg.init_std``."""
+    if population < 1 or iterations < 1:
+        raise ValueError(f"need population >= 1 and iterations >= 1, got {population} and {iterations}")
+    shape = (horizon, action_dim)
+    init_std = getattr(cfg, "init_std", 1.0)
+    mean = np.zeros(shape) if mean is None else np.asarray(mean, dtype=float).reshape(shape)
+    std = np.full(shape, init_std) if std is None else np.asarray(std, dtype=float).reshape(shape)
+    run = {"cem": _cem, "mppi": _mppi, "cmaes": _cmaes, "random": _random}[cfg.name]
+    return run(cfg, cost, shape, population, iterations, rng, mean, std)
+
+
+class _Best:
+    """The lowest-cost candidate seen over all iterations."""
+
+    def __init__(self) -> None:
+        self.actions: np.ndarray | None = None
+        self.cost = math.inf
+        self.history: list[float] = []
+        self.evaluations = 0
+
+    def offer(self, samples: np.ndarray, costs: np.ndarray) -> None:
+        i = int(np.argmin(costs))
+        if costs[i] < self.cost:
+            self.cost, self.actions = float(costs[i]), samples[i].copy()
+        self.history.append(self.cost)
+        self.evaluations += len(samples)
+
+    def plan(self, mean: np.ndarray, std: np.ndarray) -> Plan:
+        return Plan(self.actions, self.cost, mean, std, self.evaluations, self.history)
+
+
+def _gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, population: int) -> np.ndarray:
+    return np.clip(mean + std * rng.standard_normal((population, *mean.shape)), -1.0, 1.0)
+
+
+def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+    best = _Best()
+    n_elite = max(1, int(round(cfg.elite_fraction * population)))
+    for _ in range(iterations):
+        samples = _gaussian(rng, mean, std, population)
+        costs = np.asarray(cost(samples), dtype=float)
+        best.offer(samples, costs)
+        elites = samples[np.argsort(costs, kind="stable")[:n_elite]]
+        mean, std = elites.mean(axis=0), np.maximum(elites.std(axis=0), cfg.min_std)
+    return best.plan(mean, std)
+
+
+def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+    """The noise stays fixed, so the samples never concentrate: the current mean is scored as
+    one of them (it is what MPPI would execute)."""
+    best = _Best()
+    for _ in range(iterations):
+        samples = _gaussian(rng, mean, std, population)
+        samples[0] = np.clip(mean, -1.0, 1.0)
+        costs = np.asarray(cost(samples), dtype=float)
+        best.offer(samples, costs)
+        scale = cfg.temperature * max(float(costs.std()), 1e-12)
+        weights = np.exp(-(costs - costs.min()) / scale)
+        weights /= weights.sum()
+        mean = np.tensordot(weights, samples, axes=1)
+    return best.plan(mean, std)
+
+
+def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+    """Candidates are clipped into the box to be scored; CMA-ES is told the unclipped ones with a
+    quadratic penalty on the clipping (cma's own bound handling adapts too slowly for the few
+    iterations a conversion budget allows)."""
+    import cma  # imported here: only this optimizer needs it
+
+    best = _Best()
+    options = {"popsize": max(population, 2), "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
+               "CMA_stds": (std / std.mean()).ravel()}
+    es = cma.CMAEvolutionStrategy(mean.ravel(), float(std.mean()), options)
+    for _ in range(iterations):
+        flat = np.asarray(es.ask())
+        inside = np.clip(flat, -1.0, 1.0)
+        costs = np.asarray(cost(inside.reshape(len(flat), *shape)), dtype=float)
+        best.offer(inside.reshape(len(flat), *shape), costs)
+        es.tell(list(flat), list(costs + cfg.bound_penalty * ((flat - inside) ** 2).sum(axis=1)))
+    final_mean = np.clip(np.asarray(es.mean), -1.0, 1.0).reshape(shape)
+    return best.plan(final_mean, np.maximum(np.asarray(es.stds).reshape(shape), cfg.min_std))
+
+
+def _random(cfg: RandomConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+    best = _Best()
+    for _ in range(iterations):
+        samples = rng.uniform(-1.0, 1.0, (population, *shape))
+        best.offer(samples, np.asarray(cost(samples), dtype=float))
+    return best.plan(mean, std)
