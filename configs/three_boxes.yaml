@@ -1,4 +1,5 @@
 # ThreeBoxes, 3 -> 1: a three-picker teacher moves all boxes at once; the student has one picker.
+# The whole MAIL pipeline at CPU scale: data, dynamics, conversion, DMfD, evaluation.
 name: three_boxes
 description: MAIL on ThreeBoxes, teacher with 3 pickers, student with 1 (CPU scale)
 seed: 0
@@ -10,10 +11,20 @@ stages:
     episodes: 20
     episodes_per_shard: 10
   random_data:
-    episodes: 200
-    episodes_per_shard: 50
+    episodes: 1000
+    episodes_per_shard: 250
     variant_offset: 1000
+    images: false
   demo1p:
     episodes: 20
     episodes_per_shard: 10
-  dynamics: {}
+  dynamics:
+    epochs: 150
+  convert:
+    demos_per_shard: 10
+  dmfd:
+    env_steps: 1500
+    share_conv: false
+    pretrain_updates: 500
+  evaluate:
+    inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

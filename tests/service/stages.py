@@ -1,9 +1,11 @@
 """Stage kinds that exist only for the service tests: small, deterministic, and controllable
-(slow shards to kill a worker in, a deliberate failure, a stage that waits for cancellation)."""
+(slow shards to kill a worker in, a deliberate failure, a stage that waits for cancellation,
+a step counter that checkpoints and resumes)."""
 
 from __future__ import annotations
 
 import json
+import os
 import time
 
 from pydantic import Field
@@ -99,6 +101,39 @@ class Wait(Stage):
             ctx.progress(time.monotonic() - start, self.config.max_seconds, "s")
             time.sleep(0.05)
         return {"waited": self.config.max_seconds}
+
+
+class CheckpointedConfig(StageConfig):
+    steps: int = Field(20, ge=1)
+    seconds_per_step: float = Field(0.05, ge=0)
+
+
+@register
+class Checkpointed(Stage):
+    """Counts `steps` steps, saving a checkpoint after every one and resuming from the last on
+    start. The checkpoint carries a running sum and the pids of the processes that ran steps,
+    so the result shows whether (and where) the count was picked up rather than restarted."""
+
+    kind = "svctest_checkpointed"
+    Config = CheckpointedConfig
+
+    def run(self, ctx):
+        steps = self.config.steps
+        saved = ctx.load_checkpoint()
+        state = json.loads(saved) if saved is not None else {"step": 0, "sum": 0, "pids": []}
+        resumed_from = state["step"]
+        if resumed_from:
+            ctx.log(f"resumed from a checkpoint at step {resumed_from}")
+        for i in range(resumed_from, steps):
+            ctx.progress(i, steps, "steps")
+            time.sleep(self.config.seconds_per_step)
+            pids = state["pids"] if state["pids"][-1:] == [os.getpid()] else [*state["pids"], os.getpid()]
+            state = {"step": i + 1, "sum": state["sum"] + i, "pids": pids}
+            ctx.save_checkpoint(json.dumps(state).encode())
+        ctx.progress(steps, steps, "steps")
+        (ctx.output_dir / "count.json").write_text(json.dumps(state))
+        return {"resumed_from": resumed_from, "steps_run_here": steps - resumed_from, "final_step": state["step"],
+                "sum": state["sum"], "pids": state["pids"]}
 
 
 def register_all() -> None:

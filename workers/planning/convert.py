@@ -56,7 +56,9 @@ class PlannerConfig(BaseModel):
         return self.budget or budget, self.iterations or iterations
 
     def population(self, task: str, steps: int) -> tuple[int, int]:
-        """Population and iterations of one plan over `steps` steps: budget ÷ iterations ÷ steps."""
+        """Population and iterations of every plan: budget ÷ iterations ÷ the planned steps (the
+        whole horizon open loop, ``planning_horizon`` in mpc). The last mpc plans, cut short by
+        the end of the episode, keep the population and so use less than the budget."""
         budget, iterations = self.budget_for(task)
         return max(1, budget // (iterations * steps)), iterations
 
@@ -93,10 +95,10 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
     result = Conversion(np.zeros((0, action_dim)), 0.0)
     mean = std = None
     steps = horizon if cfg.mode == "open_loop" else min(cfg.planning_horizon, horizon)
+    population, iterations = cfg.population(task, steps)
     while len(executed) < horizon:
         t = len(executed)
         steps = min(steps, horizon - t)
-        population, iterations = cfg.population(task, steps)
         if mean is not None:
             mean, std = mean[:steps], std[:steps]
         start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))

@@ -1,0 +1,102 @@
+"""Seconds to convert one teacher demo at the paper's budgets: the population batched through
+the learned dynamics vs scored one candidate at a time (the reference's loop), side by side.
+
+    python tests/bench/convert_speed.py [--quick] [--model-dir DIR] [--resolution 16]
+
+For each cloth task, one teacher demo (the scripted 2-picker teacher) is converted for a
+1-picker student by CEM in MPC mode (student horizon 3, planning horizon 2: three plans per
+demo) at the paper's budget (DryCloth: 32,000 interactions, 1 iteration; ClothFold: 15,000, 2).
+The batched figure is the whole conversion, planning and executing in the true simulator. The
+loop figure scores ``--loop-candidates`` candidates one per model call, and scales the time per
+candidate to the demo's evaluations (scoring all of them one by one would take minutes). The
+model is the dynamics stage's default architecture, untrained (the weights do not change the
+cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
+
+The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from tests.bench.dynamics_speedup import default_predictor  # noqa: E402
+from workers.models.predictor import DynamicsPredictor, pick_device  # noqa: E402
+from workers.planning.convert import PlannerConfig, convert_demo  # noqa: E402
+from workers.planning.costs import step_weights  # noqa: E402
+from workers.planning.models import LearnedModel, Objective, PlanStart  # noqa: E402
+from workers.sim import default_task_config, make_env  # noqa: E402
+from workers.sim.policies import teacher_policy  # noqa: E402
+
+
+def teacher_demo(task_cfg, seed: int):
+    with make_env(task_cfg.model_copy(update={"horizon": 1}), 2, seed=seed) as env:
+        variant = env.sampler(0)
+        start = env.reset(variant).observation["particles"]
+        end = env.step(teacher_policy(task_cfg.task)(env, np.random.default_rng(seed))).observation["particles"]
+    return np.stack([start, end]), variant
+
+
+def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, variant, candidates: int,
+                               seed: int) -> float:
+    """One model call per candidate sequence (chunk size 1), as the reference scores them."""
+    one = LearnedModel(DynamicsPredictor(predictor.model, chunk_size=1))
+    actions = np.random.default_rng(seed).uniform(-1, 1, (candidates, 2, predictor.action_dim))
+    objective = Objective(np.repeat(states[-1:], 2, axis=0), step_weights("all", 2), "l2")
+    start = PlanStart(states[0], variant, np.zeros((0, predictor.action_dim)))
+    one.costs(start, actions[:2], objective)  # warm-up
+    t0 = time.perf_counter()
+    one.costs(start, actions, objective)
+    return (time.perf_counter() - t0) / candidates
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer loop candidates")
+    ap.add_argument("--resolution", type=int, default=16)
+    ap.add_argument("--model-dir", type=Path, help="a trained DryCloth dynamics stage's output (default: untrained)")
+    ap.add_argument("--loop-candidates", type=int, help="candidates timed one at a time (default 1000, quick 200)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    loop_n = args.loop_candidates or (200 if args.quick else 1000)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
+          f"torch threads {torch.get_num_threads()}")
+    print(f"{'task':>10} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} {'loop s/demo':>12} {'speed-up':>9}")
+    headline = None
+    for task in ("dry_cloth", "cloth_fold"):
+        task_cfg = default_task_config(task, cloth={"resolution": args.resolution}, camera={"render": False})
+        states, variant = teacher_demo(task_cfg, args.seed)
+        if args.model_dir and task == "dry_cloth":
+            predictor = DynamicsPredictor.load(args.model_dir, device=args.device)
+        else:
+            predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
+        planner = PlannerConfig()
+        budget, iterations = planner.budget_for(task)
+        with make_env(task_cfg, 1, seed=args.seed) as env:
+            conversion = convert_demo(states, variant, env, LearnedModel(predictor), planner,
+                                      np.random.default_rng(args.seed))
+        per_candidate = loop_seconds_per_candidate(predictor, states, variant, loop_n, args.seed)
+        loop = per_candidate * conversion.evaluations
+        print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
+              f"{loop:>12.1f} {loop / conversion.seconds:>8.1f}x")
+        if task == "dry_cloth":
+            headline = conversion.seconds
+    print(f"(loop: {loop_n} candidates timed one per call, scaled to the demo's evaluations)")
+    print(f"convert_s_per_demo: {headline:.2f} s")
+
+
+if __name__ == "__main__":
+    main()
