@@ -7,7 +7,11 @@ env:
   horizon: 3
   cloth: {resolution: 16}
 stages:
-  teacher_demos: {episodes: 10, episodes_per_shard: 5}
-  random_data: {episodes: 100, episodes_per_shard: 25, variant_offset: 1000}
-  demo1p: {episodes: 10, episodes_per_shard: 5}
-  dynamics: {}
+  teacher_demos: {episodes: 20, episodes_per_shard: 10}
+  random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false}
+  demo1p: {episodes: 20, episodes_per_shard: 10}
+  dynamics: {epochs: 150}
+  convert: {demos_per_shard: 5}
+  dmfd: {env_steps: 3000}
+  evaluate:
+    inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

@@ -13,13 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 
-def histogram(values: Sequence[float], path: Path, title: str, xlabel: str = "final normalized performance",
-              bins: int = 20) -> Path:
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
-    if len(values):
-        ax.hist(values, bins=bins, color="#3b75af", edgecolor="white")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("episodes")
+def _save(fig, ax, path: Path, title: str) -> Path:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
@@ -29,7 +23,8 @@ def histogram(values: Sequence[float], path: Path, title: str, xlabel: str = "fi
 
 def comparison_histogram(groups: dict[str, Sequence[float]], path: Path, title: str,
                          xlabel: str = "final normalized performance", bins: int = 20) -> Path:
-    """Overlaid histograms on shared bins, one per named group (e.g. kept vs all attempts)."""
+    """Histograms on shared bins, overlaid, one per named group (e.g. kept vs all attempts; one group
+    for a single dataset)."""
     fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
     values = [v for group in groups.values() for v in group]
     edges = np.histogram_bin_edges(values, bins=bins) if values else bins
@@ -38,13 +33,9 @@ def comparison_histogram(groups: dict[str, Sequence[float]], path: Path, title: 
             ax.hist(group, bins=edges, alpha=0.6, label=f"{name} (n={len(group)})", edgecolor="white")
     ax.set_xlabel(xlabel)
     ax.set_ylabel("episodes")
-    ax.set_title(title, fontsize=9)
     if values:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, title)
 
 
 def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, ylabel: str = "loss",
@@ -59,12 +50,8 @@ def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, y
     ax.set_yscale("log")
     ax.set_xlabel("epoch")
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, title)
 
 
 def box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
@@ -84,12 +71,8 @@ def box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
                   [f"{name}\nn={len(values)}" for name, values in groups.items()], fontsize=8)
     ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=9)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, title)
 
 
 def learning_curve(curves: dict[str, tuple[Sequence[float], Sequence[float]]], path: Path, title: str,
@@ -104,9 +87,5 @@ def learning_curve(curves: dict[str, tuple[Sequence[float], Sequence[float]]], p
         ax.plot([best[0]], [best[1]], marker="*", markersize=12, color="#d62728", linestyle="none", label="kept")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.set_title(title, fontsize=9)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, ax, path, title)

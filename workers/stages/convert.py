@@ -137,9 +137,7 @@ class Convert(Stage):
                  **{slot: summary for slot, summary in compared.items() if summary}}
         seconds = [r["seconds"] for r in records]
         pickers = ctx.shard_metrics[0]
-        comparison_histogram({name: values for name, values in (("D_student (kept)", student),
-                                                                ("all attempts", attempts))},
-                             ctx.output_dir / HISTOGRAM_FILE,
+        comparison_histogram({"all attempts": attempts, "D_student (kept)": student}, ctx.output_dir / HISTOGRAM_FILE,
                              title=f"convert {pickers['teacher_pickers']}->{pickers['student_pickers']} pickers on "
                                    f"{c.env.task}: kept {len(student)}/{len(records)} "
                                    f"(threshold {c.keep_threshold})")

@@ -18,7 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from workers.context import MergeContext, StageContext
-from workers.plots import histogram
+from workers.plots import comparison_histogram
 from workers.sim import ThreeBoxesConfig, make_env
 from workers.sim.policies import TEACHER_PICKERS, one_picker_policy, random_action, teacher_policy
 from workers.stages.base import Shard, Stage, StageConfig
@@ -113,7 +113,7 @@ class EpisodeStage(Stage):
         episodes = merge_files([d / EPISODES_FILE for d in ctx.shard_dirs], ctx.output_dir / EPISODES_FILE)
         finals = [v for m in ctx.shard_metrics for v in m["final_normalized"]]
         summary = performance_summary(finals)
-        histogram(finals, ctx.output_dir / "normalized_performance.png",
+        comparison_histogram({self.source: finals}, ctx.output_dir / "normalized_performance.png",
                   title=f"{self.kind} ({self.config.env.task}, {self.pickers} picker(s)): "
                         f"{summary['mean']:.3f} ± {summary['std']:.3f}, n={summary['n']}")
         (ctx.output_dir / "episodes.json").write_text(json.dumps({"final_normalized_performance": finals}))
