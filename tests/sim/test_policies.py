@@ -93,3 +93,22 @@ def test_cloth_fold_random_places_near_the_cloth(make_small_env):
             ts = env.step(action)
         scores.append(env.normalized_performance())
     assert abs(np.mean(scores)) < 0.5, scores
+
+
+def test_random_pick_jitter_stays_in_the_grasp_radius_and_uniform_picks_often_miss(make_small_env):
+    env = make_small_env("three_boxes", 1)
+    env.reset(env.sampler(0))
+    rng = np.random.default_rng(0)
+    candidates, _ = env.task.grasp_candidates(env.physics)
+    radius = env.task.cfg.pickers.grasp_radius
+
+    def nearest(action):
+        picks, _ = env.action_space.decode(action)
+        return np.linalg.norm(candidates - picks[0], axis=1).min()
+
+    jittered = [nearest(random_action(env, rng, pick_jitter=0.5)) for _ in range(200)]
+    assert 0 < max(jittered) <= 0.5 * radius + 1e-9 and np.mean(jittered) > 0.1 * radius
+    anywhere = [nearest(random_action(env, rng, uniform_pick_fraction=1.0)) for _ in range(200)]
+    assert np.mean(np.array(anywhere) > radius) > 0.5
+    exact = [nearest(random_action(env, rng)) for _ in range(50)]
+    assert max(exact) < 1e-9

@@ -52,10 +52,10 @@ GRIPPER_STILL_STEPS = 10
 
 
 class SimPandaDriver:
-    def __init__(self, cfg: SimDriverConfig = SimDriverConfig(), extra_worldbody: str = ""):
+    def __init__(self, cfg: SimDriverConfig = SimDriverConfig(), extra_worldbody: str = "", extra_equality: str = ""):
         self.cfg = cfg
         self.keys = RobotKeys(cfg.robot, cfg.prefix)
-        self.xml = scene_xml(cfg, extra_worldbody)
+        self.xml = scene_xml(cfg, extra_worldbody, extra_equality)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
         m = self.model

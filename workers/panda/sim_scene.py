@@ -65,8 +65,9 @@ def robot_mjcf(model: PandaModelConfig) -> str:
     return spec.to_xml()
 
 
-def scene_xml(cfg: SimDriverConfig, extra_worldbody: str = "") -> str:
-    """The whole world as MJCF text; ``extra_worldbody`` is appended inside <worldbody> (cameras…)."""
+def scene_xml(cfg: SimDriverConfig, extra_worldbody: str = "", extra_equality: str = "") -> str:
+    """The whole world as MJCF text; ``extra_worldbody`` is appended inside <worldbody> (cameras,
+    a task's cloth…), ``extra_equality`` inside <equality> (e.g. a cloth grasp's connect)."""
     robot = ET.fromstring(robot_mjcf(cfg.model))
     assets = robot.find("asset")
     link0 = robot.find("worldbody/body")
@@ -124,7 +125,9 @@ def scene_xml(cfg: SimDriverConfig, extra_worldbody: str = "") -> str:
     </body>{objects}
     {extra_worldbody}
   </worldbody>
-  {ET.tostring(equality, encoding="unicode") if equality is not None else ""}
+  <equality>
+    {"".join(ET.tostring(e, encoding="unicode") for e in (equality if equality is not None else []))}{extra_equality}
+  </equality>
   <actuator>
     {(chr(10) + "    ").join(actuators)}
   </actuator>

@@ -152,16 +152,27 @@ class TeacherDemos(EpisodeStage):
         return 1
 
 
+class RandomDataConfig(EpisodesConfig):
+    pick_jitter: float = Field(0.5, ge=0, le=1, description="pick points are a random particle (box) moved uniformly "
+                                                            "within this fraction of the grasp radius (0: the paper's)")
+    uniform_pick_fraction: float = Field(0.2, ge=0, le=1, description="share of picks uniform in the action bounds, "
+                                                                      "mostly grasping nothing (0: the paper's); the "
+                                                                      "planner proposes such picks, the model must "
+                                                                      "have seen what they do")
+
+
 @register
 class RandomData(EpisodeStage):
     """Random pick-and-place in the student's morphology: what the dynamics model learns from."""
 
     kind = "random_data"
+    Config = RandomDataConfig
     source = "random"
     stream = 2
 
     def policy(self) -> Policy:
-        return random_action
+        c = self.config
+        return lambda env, rng: random_action(env, rng, c.pick_jitter, c.uniform_pick_fraction)
 
 
 @register
