@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 
+import workers.sim  # noqa: F401, I001  (before mujoco: it sets the headless GL backend this world renders with)
 import mujoco
 import numpy as np
 
