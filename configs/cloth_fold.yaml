@@ -16,3 +16,6 @@ stages:
   dmfd: {env_steps: 3000}
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
+  deploy:
+    episodes: 3
+    calibration: {position: [0.0, 0.5, 0.0], yaw_deg: -90.0}   # the Panda base beside the cloth

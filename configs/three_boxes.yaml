@@ -11,15 +11,15 @@ stages:
     episodes: 20
     episodes_per_shard: 10
   random_data:
-    episodes: 1000
-    episodes_per_shard: 250
+    episodes: 2000
+    episodes_per_shard: 500
     variant_offset: 1000
     images: false
   demo1p:
     episodes: 20
     episodes_per_shard: 10
   dynamics:
-    epochs: 150
+    epochs: 200
   convert:
     demos_per_shard: 10
   dmfd:
@@ -28,3 +28,5 @@ stages:
     pretrain_updates: 500
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
+  deploy:
+    episodes: 5
