@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                             help=f"zenoh endpoint to listen on (default {DEFAULT_ENDPOINT}: loopback only)")
         sp.add_argument("--prefix", default="mail", help="key expression prefix (default mail)")
-        sp.add_argument("--zenoh-config", default=None, metavar="FILE", help="zenoh JSON5 config (TLS, user/password)")
+        sp.add_argument("--zenoh-config", default=None, metavar="FILE",
+                        help="zenoh JSON5 config file: user/password or TLS authentication, lease timeouts (README: Running across machines)")
 
     def experiment(sp, selection: bool = True):
         sp.add_argument("file", metavar="FILE", help="experiment YAML")
@@ -75,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--kinds", action="append", default=None, metavar="KIND[,KIND]", help="stage kinds to run (default all)")
     sp.add_argument("--slots", type=int, default=1, help="jobs at once (default 1)")
     sp.add_argument("--mode", choices=["client", "peer"], default="client")
+    sp.add_argument("--connect-wait", type=float, default=None, metavar="SECONDS",
+                    help="how long to wait for the orchestrator at start-up before giving up with exit code 3 (default 300)")
 
     sp = sub.add_parser("submit", help="submit an experiment to a running orchestrator")
     experiment(sp)
@@ -106,8 +109,14 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--speed", type=float, default=1.0, help="playback speed for --publish")
     bus(sp)
 
-    sp = sub.add_parser("report", help="print the report of finished runs")
-    sp.add_argument("runs", nargs="+", metavar="RUN")
+    sp = sub.add_parser("report", help="print a run's report; compare several runs (or a sweep's) side by side",
+                        description="One run id: print its report.md. Several run ids, a sweep id, or --out: compare "
+                                    "the runs in one table and one set of plots (comparison.md, comparison.json, PNGs) "
+                                    "written to --out, and print the table.")
+    sp.add_argument("runs", nargs="+", metavar="RUN", help="run ids and/or sweep ids")
+    sp.add_argument("--out", default=None, metavar="DIR", help="comparison output directory "
+                    "(default <artifacts>/reports/<sweep or run id>, or reports/compare-<digest> for several ids)")
+    sp.add_argument("--compare", action="store_true", help="write the comparison even for a single run")
     artifacts(sp)
     return p
 
@@ -115,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
+    from orchestrator.bus.session import ZenohConfigError
     from orchestrator.config import ConfigError
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError
@@ -123,7 +133,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     console = Console(stderr=True)
     try:
         return COMMANDS[args.command](args, console)
-    except (ConfigError, PlanError, UsageError) as e:
+    except (ConfigError, PlanError, UsageError, ZenohConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
@@ -177,8 +187,11 @@ def cmd_worker(args, console: Console) -> int:
     from workers.runtime import WorkerSettings, worker_main
 
     kinds = _split(args.kinds) or None
+    extra = {} if args.connect_wait is None else {"connect_wait_s": args.connect_wait}
+    if args.connect_wait is not None and args.connect_wait < 0:
+        raise UsageError("--connect-wait must not be negative")
     settings = WorkerSettings(connect=args.connect or [DEFAULT_ENDPOINT], artifacts=args.artifacts, kinds=kinds,
-                              slots=args.slots, mode=args.mode, prefix=args.prefix, zenoh_config=args.zenoh_config)
+                              slots=args.slots, mode=args.mode, prefix=args.prefix, zenoh_config=args.zenoh_config, **extra)
     try:
         worker_main(settings.model_dump_json())
     except ValueError as e:
@@ -348,17 +361,29 @@ def cmd_replay(args, console: Console) -> int:
 
 
 def cmd_report(args, console: Console) -> int:
+    from orchestrator.compare import CompareError, expand_ids, write_comparison
     from orchestrator.store.artifacts import ArtifactStore, ArtifactError, run_key
 
     store = ArtifactStore(args.artifacts)
-    for run_id in args.runs:
+    try:
+        run_ids = expand_ids(store, args.runs)
+    except CompareError as e:
+        raise UsageError(str(e)) from None
+    if len(run_ids) == 1 and args.runs == run_ids and not (args.out or args.compare):
         try:
-            text = store.read_file(run_key(run_id), "report.md")
+            text = store.read_file(run_key(run_ids[0]), "report.md")
         except ArtifactError as e:
             raise UsageError(str(e)) from None
         if text is None:
-            raise UsageError(f"no report for run {run_id} under {args.artifacts}")
+            raise UsageError(f"no report for run {run_ids[0]} under {args.artifacts}")
         print(text.decode())
+        return 0
+    try:
+        directory, comp = write_comparison(store, args.runs, args.out)
+    except CompareError as e:
+        raise UsageError(str(e)) from None
+    print((directory / "comparison.md").read_text())
+    console.print(f"comparison of {len(comp.runs)} run(s): {directory}")
     return 0
 
 

@@ -89,3 +89,74 @@ def learning_curve(curves: dict[str, tuple[Sequence[float], Sequence[float]]], p
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
     return _save(fig, ax, path, title)
+
+
+def performance_bars(bars: Sequence[tuple[str, float, float | None, float | None]], path: Path, title: str,
+                     ylabel: str = "final normalized performance") -> Path:
+    """One bar per (label, mean, std, reference): the mean with a ±std error bar, and a diamond at
+    the reference (the paper's mean) where there is one. NaN means (no episodes) draw no bar."""
+    if not bars:
+        raise ValueError("a bar chart needs at least one bar")
+    fig, ax = plt.subplots(figsize=(max(4.0, 0.9 * len(bars) + 1.5), 4.0), dpi=110)
+    x = np.arange(len(bars))
+    means = np.array([b[1] if b[1] is not None else np.nan for b in bars], dtype=float)
+    stds = np.array([b[2] if b[2] is not None else np.nan for b in bars], dtype=float)
+    ax.bar(x, np.nan_to_num(means), yerr=np.where(np.isfinite(stds), stds, 0.0), capsize=3, color="#3b75af",
+           alpha=0.8, label="measured (mean ± std)")
+    refs = [(i, b[3]) for i, b in enumerate(bars) if b[3] is not None]
+    if refs:
+        ax.plot([i for i, _ in refs], [r for _, r in refs], linestyle="none", marker="D", color="#d9534f",
+                label="paper (mean)")
+    ax.set_xticks(x, [b[0] for b in bars], fontsize=7, rotation=30, ha="right")
+    ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, ax, path, title)
+
+
+def comparison_box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
+                        references: dict[str, float | None] | None = None,
+                        ylabel: str = "final normalized performance") -> Path:
+    """`box_plot` of several runs' groups, with a red dash at each group's reference value (the
+    paper's mean) where there is one."""
+    if not groups:
+        raise ValueError("a box plot needs at least one group of values")
+    empty = [name for name, values in groups.items() if len(values) == 0]
+    if empty:
+        raise ValueError(f"no values to plot for: {', '.join(empty)}")
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(groups) + 1.5), 4.2), dpi=110)
+    ax.boxplot([list(v) for v in groups.values()], showmeans=True, widths=0.6,
+               medianprops={"color": "#3b75af", "linewidth": 2},
+               meanprops={"marker": "D", "markerfacecolor": "#2ca02c", "markeredgecolor": "#2ca02c"})
+    refs = [(i + 1, (references or {}).get(name)) for i, name in enumerate(groups)]
+    refs = [(i, r) for i, r in refs if r is not None]
+    if refs:
+        ax.plot([i for i, _ in refs], [r for _, r in refs], linestyle="none", marker="_", markersize=22,
+                markeredgewidth=2, color="#d9534f", label="paper (mean)")
+        ax.legend(fontsize=8)
+    ax.set_xticks(range(1, len(groups) + 1),
+                  [f"{name}\nn={len(values)}" for name, values in groups.items()], fontsize=7, rotation=30, ha="right")
+    ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
+    ax.set_ylabel(ylabel)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, ax, path, title)
+
+
+def overlaid_learning_curves(curves: dict[str, tuple[Sequence[float], Sequence[float]]], path: Path, title: str,
+                             reference: float | None = None, xlabel: str = "environment steps",
+                             ylabel: str = "normalized performance") -> Path:
+    """Several runs' learning curves on one axis, with a dashed line at a reference (the paper's
+    final performance) where there is one."""
+    if not curves:
+        raise ValueError("no learning curves to plot")
+    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=110)
+    for name, (x, y) in curves.items():
+        ax.plot(x, y, label=name, marker="o" if len(x) <= 50 else None, markersize=3)
+    if reference is not None:
+        ax.axhline(reference, color="#d9534f", linestyle="--", linewidth=1, label=f"paper final ≈{reference:.2f}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    return _save(fig, ax, path, title)

@@ -6,6 +6,13 @@ as a router because plain peers do not relay for third parties; workers and comm
 are clients of it. A client session cannot open while its router is down, so `open_session`
 retries for a while (workers may start before the orchestrator); once open, a client reconnects
 by itself when the router restarts.
+
+Authentication and TLS come from zenoh's own JSON5 configuration (`--zenoh-config FILE`, see
+README "Running across machines"): a router whose file names a `transport/auth/usrpwd/
+dictionary_file` accepts only sessions that present one of its user/password pairs; any other
+session cannot open at all, which `open_session` reports as `OrchestratorUnreachable` (with a hint
+at the credentials) once its wait is over. A config file that zenoh cannot read or parse is a
+`ZenohConfigError` at once, never retried.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ def make_config(
     authentication) is the base and the explicit arguments are applied on top."""
     if mode not in ("router", "peer", "client"):
         raise ValueError(f"zenoh mode must be router, peer or client, got {mode!r}")
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf = load_config_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
     # A peer listens nowhere unless told (zenoh's default is every interface), and learns no
@@ -44,6 +51,32 @@ def make_config(
     return conf
 
 
+def load_config_file(path: str) -> zenoh.Config:
+    """zenoh's own JSON5 config file; a clear `ZenohConfigError` when it is missing or invalid
+    (zenoh checks every key: a misspelt one is an error, not silently ignored)."""
+    try:
+        return zenoh.Config.from_file(str(path))
+    except zenoh.ZError as e:
+        raise ZenohConfigError(f"zenoh config {path}: {_first_line(e)}") from None
+
+
+def auth_summary(config_file: str | None) -> str:
+    """What the config file sets up for authentication, for messages (never the secrets)."""
+    if not config_file:
+        return "no authentication configured"
+    conf = load_config_file(config_file)
+    parts = []
+    usrpwd = json.loads(conf.get_json("transport/auth/usrpwd"))
+    if usrpwd.get("user"):
+        parts.append(f"user {usrpwd['user']!r}")
+    if usrpwd.get("dictionary_file"):
+        parts.append(f"user/password dictionary {usrpwd['dictionary_file']}")
+    tls = json.loads(conf.get_json("transport/link/tls"))
+    if any(v for k, v in tls.items() if k.endswith(("certificate", "private_key")) and v):
+        parts.append("TLS")
+    return ", ".join(parts) or "no authentication configured"
+
+
 def open_session(
     mode: str,
     listen: Sequence[str] = (),
@@ -53,18 +86,37 @@ def open_session(
     retry_s: float = 0.25,
 ) -> zenoh.Session:
     """Open a session; for `wait_s` seconds, keep retrying while no endpoint answers."""
+    make_config(mode, listen, connect, config_file)  # config mistakes fail now, not after wait_s
     deadline = time.monotonic() + wait_s
     while True:
         try:
             return zenoh.open(make_config(mode, listen, connect, config_file))
         except zenoh.ZError as e:
             if time.monotonic() >= deadline:
-                raise OrchestratorUnreachable(f"cannot reach {', '.join(connect) or 'any zenoh endpoint'} ({mode} mode): {e}") from None
+                if mode == "router":
+                    raise OrchestratorUnreachable(f"cannot open a zenoh router listening on {', '.join(listen) or 'the default endpoints'}: "
+                                                  f"{_first_line(e)}") from None
+                hint = (f"; the router may also have refused this session's credentials ({auth_summary(config_file)}, "
+                        f"from {config_file})" if config_file else
+                        "; if the router requires authentication, pass its credentials with --zenoh-config FILE")
+                raise OrchestratorUnreachable(f"cannot reach {', '.join(connect) or 'any zenoh endpoint'} ({mode} mode, "
+                                              f"waited {wait_s:.0f} s): {_first_line(e)}{hint}") from None
             time.sleep(retry_s)
 
 
+def _first_line(e: BaseException) -> str:
+    """zenoh's messages end in the Rust source location; keep what a user can act on."""
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return text.split(" at /")[0].strip()
+
+
 class OrchestratorUnreachable(RuntimeError):
-    """Nobody answers on the bus: the router is down or the endpoint is wrong."""
+    """Nobody answers on the bus: the router is down, the endpoint is wrong, or the router
+    refused this session's credentials (zenoh does not tell these apart)."""
+
+
+class ZenohConfigError(ValueError):
+    """The zenoh config file cannot be used: missing, not JSON5, or with a key zenoh rejects."""
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:

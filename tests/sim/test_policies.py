@@ -112,3 +112,11 @@ def test_random_pick_jitter_stays_in_the_grasp_radius_and_uniform_picks_often_mi
     assert np.mean(np.array(anywhere) > radius) > 0.5
     exact = [nearest(random_action(env, rng)) for _ in range(50)]
     assert max(exact) < 1e-9
+
+
+@pytest.mark.parametrize("pickers,steps", [(3, 1), (2, 2), (1, 3)])
+def test_the_box_script_moves_k_boxes_a_step_with_any_number_of_pickers(make_small_env, pickers, steps):
+    env = make_small_env("three_boxes", num_pickers=pickers, horizon=steps)
+    for v in range(3):
+        ep = run_episode(env, teacher_policy("three_boxes"), env.sampler(v), None)
+        assert ep.final_normalized > 0.95, (pickers, v, ep.final_normalized)

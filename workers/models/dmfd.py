@@ -428,6 +428,9 @@ class TrainingIO(Protocol):
 
     def save_checkpoint(self, data: bytes) -> None: ...
 
+    def check_cancelled(self) -> None:
+        """Raises when the run was cancelled: called between updates, which can run for minutes."""
+
 
 #: Called with every finished training episode: (episode index, variant, observations
 #: (H+1 dicts), env results of each step (H), actions (H, A)).
@@ -526,6 +529,7 @@ class Learner:
         started = time.perf_counter() - self.seconds
         if not self.pretrained:
             for _ in range(cfg.pretrain_updates if self.buffer.size else 0):
+                io_.check_cancelled()
                 self.last_losses = agent.update(self.buffer)
             self.pretrained = True
             self.validate(venv)
@@ -547,6 +551,7 @@ class Learner:
                 self.env_steps += 1
                 if self.env_steps % cfg.update_every == 0:
                     for _ in range(cfg.updates_per_block):
+                        io_.check_cancelled()
                         self.last_losses = agent.update(self.buffer)
                 if result.last:
                     finished.append(j)

@@ -15,8 +15,7 @@ import numpy as np
 from workers.sim.env import PickPlaceEnv
 from workers.sim.policies.base import Policy, noop_action, require_pickers
 from workers.sim.policies.geometry import fold_targets, hang_points, plank_far_edge
-from workers.sim.policies.teachers import box_place_points
-from workers.sim.variants import box_move_order
+from workers.sim.policies.teachers import three_boxes_teacher
 
 
 def cloth_fold_one_picker(env: PickPlaceEnv, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -56,15 +55,7 @@ class _DryClothOnePicker:
 
 def three_boxes_one_picker(env: PickPlaceEnv, rng: np.random.Generator | None = None) -> np.ndarray:
     require_pickers(env, 1, "the ThreeBoxes one-picker demo")
-    cfg = env.task.cfg
-    boxes = env.task.objects(env.physics)
-    goals = np.asarray(cfg.goals)
-    todo = [i for i in range(3) if np.linalg.norm(boxes[i, :2] - [goals[i], 0.0]) > cfg.boxes.size / 4]
-    if not todo:
-        return noop_action(env)
-    order = box_move_order(boxes[:, 0], goals, cfg.boxes.size + cfg.min_box_gap) or list(range(3))
-    i = next(j for j in order if j in todo)
-    return env.action_space.encode(boxes[i][None], box_place_points(env)[i][None])
+    return three_boxes_teacher(env, rng)
 
 
 def one_picker_policy(task: str) -> Policy:
