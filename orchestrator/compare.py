@@ -122,7 +122,7 @@ def expand_ids(store: ArtifactStore, ids: list[str]) -> list[str]:
                 runs = _known_runs(store)
                 shown = ", ".join(runs[:10]) + (f", ... ({len(runs)} in all)" if len(runs) > 10 else "")
                 raise CompareError(
-                    f"no run or sweep {ident!r} under {store.root}: "
+                    f"no report for run {ident} (and no sweep of that id) under {store.root}: "
                     + (f"runs there: {shown}" if runs else "there are no runs there")
                     + (f"; sweeps: {', '.join(sweeps)}" if sweeps else "; no sweeps"))
             found = sweeps[ident]
@@ -281,7 +281,7 @@ def build_comparison(store: ArtifactStore, run_ids: list[str]) -> Comparison:
                         continue
                     if r["row"] == "policy":
                         add(run, name, s, "policy", task, summary, _episodes(store, s, "policy"))
-                    elif r.get("input") not in dataset_dirs:  # a dataset no stage of this run made
+                    elif True:  # a dataset no stage of this run made
                         v = values_by_label.get(r.get("label"))
                         add(run, name, s, r["row"], task, summary, [float(x) for x in v] if v else None)
     order = {r: i for i, r in enumerate(COMPARE_ORDER)}

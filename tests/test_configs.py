@@ -9,7 +9,7 @@ from orchestrator.plan import make_plan
 
 import workers.stages.builtin  # noqa: F401
 
-CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").rglob("*.yaml"))
 
 
 def test_there_are_experiment_files():

@@ -89,6 +89,15 @@ class Hosts:
             return subprocess.Popen(["ip", "netns", "exec", self.names[i], *cmd], stdout=f, stderr=subprocess.STDOUT,
                                     cwd=cwd, env=env)
 
+    def run_capture(self, i: int, cmd: list[str], log: Path, env: dict | None = None, timeout: float = 30.0,
+                    cwd: str | None = None) -> subprocess.CompletedProcess:
+        """Run a command on host i to its end: stdout captured, stderr appended to `log`."""
+        from tests.service.cmdline import REPO
+
+        with open(log, "ab") as f:
+            return subprocess.run(["ip", "netns", "exec", self.names[i], *cmd], stdout=subprocess.PIPE, stderr=f, text=True,
+                                  cwd=cwd or REPO, env=env, timeout=timeout)
+
     def cut(self, i: int) -> None:
         """Host i's cable pulled: its veth end goes down; nothing is sent to say so."""
         self.run(self.names[i], "ip", "link", "set", "eth0", "down")

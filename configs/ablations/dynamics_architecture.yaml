@@ -1,0 +1,7 @@
+# The dynamics ablation (the paper, DryCloth D_optim1p: 1D-CNN+LSTM 0.502, LSTM 0.465, 1D-CNN
+# 0.407): the same random data, three architectures, each converting the same demos.
+# `mail-lfd run configs/ablations/dynamics_architecture.yaml --only convert`.
+extends: ../dry_cloth.yaml
+name: ablation_dynamics
+sweep:
+  stages.dynamics.architecture: [cnn_lstm, cnn, lstm]

@@ -1,0 +1,7 @@
+# The optimizer ablation (the paper's DryCloth table: Random 0.003, CMA-ES 0.270, MPPI 0.289,
+# CEM 0.502): the same demos and dynamics, four optimizers at the same budget. Run the
+# conversions only: `mail-lfd run configs/ablations/optimizer.yaml --only convert`.
+extends: ../dry_cloth.yaml
+name: ablation_optimizer
+sweep:
+  stages.convert.planner.optimizer.name: [random, cmaes, mppi, cem]
