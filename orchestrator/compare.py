@@ -59,7 +59,7 @@ class Comparison:
     differing: list[str]
     rows: list[dict[str, Any]]
     curves: dict[str, dict[str, list[dict[str, float]]]]  # task -> run label -> learning curve
-    episodes: dict[tuple[int, str], list[float]] = field(default_factory=dict)  # (row index) -> values
+    episodes: dict[int, list[float]] = field(default_factory=dict)  # row index -> every episode's value
     notes: list[str] = field(default_factory=list)
     figures: dict[str, list[str]] = field(default_factory=dict)  # task -> PNG file names
 
@@ -220,7 +220,7 @@ def _task(run: Run, metrics: dict[str, Any]) -> str:
 
 
 def _run_label(run: Run, differing: list[str]) -> str:
-    shown = [k for k in differing if k != "name"][:2]
+    shown = [k for k in differing if k not in ("name", "env.task")][:2]
     if shown:
         text = ", ".join(f"{k.rsplit('.', 1)[-1]}={_config_text(run.config.get(k, _MISSING))}" for k in shown)
         return f"#{run.index} {text}"[:48]
@@ -281,7 +281,7 @@ def build_comparison(store: ArtifactStore, run_ids: list[str]) -> Comparison:
                         continue
                     if r["row"] == "policy":
                         add(run, name, s, "policy", task, summary, _episodes(store, s, "policy"))
-                    elif True:  # a dataset no stage of this run made
+                    elif r.get("input") not in dataset_dirs:  # a dataset no stage of this run made
                         v = values_by_label.get(r.get("label"))
                         add(run, name, s, r["row"], task, summary, [float(x) for x in v] if v else None)
     order = {r: i for i, r in enumerate(COMPARE_ORDER)}
