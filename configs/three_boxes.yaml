@@ -15,6 +15,7 @@ stages:
     episodes_per_shard: 500
     variant_offset: 1000
     images: false
+    pick_jitter: 1.2      # box picks around the grasp radius, some just missing: where the planner looks
   demo1p:
     episodes: 20
     episodes_per_shard: 10

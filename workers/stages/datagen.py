@@ -153,8 +153,10 @@ class TeacherDemos(EpisodeStage):
 
 
 class RandomDataConfig(EpisodesConfig):
-    pick_jitter: float = Field(0.5, ge=0, le=1, description="pick points are a random particle (box) moved uniformly "
-                                                            "within this fraction of the grasp radius (0: the paper's)")
+    pick_jitter: float = Field(0.5, ge=0, le=2, description="pick points are a random particle (box) moved uniformly "
+                                                            "within this multiple of the grasp radius (0: the paper's; "
+                                                            "above 1 some picks just miss, which teaches the model "
+                                                            "where grasping ends)")
     uniform_pick_fraction: float = Field(0.2, ge=0, le=1, description="share of picks uniform in the action bounds, "
                                                                       "mostly grasping nothing (0: the paper's); the "
                                                                       "planner proposes such picks, the model must "
