@@ -17,7 +17,7 @@ from workers.sim.env import PickPlaceEnv
 
 def random_action(env: PickPlaceEnv, rng: np.random.Generator, pick_jitter: float = 0.0,
                   uniform_pick_fraction: float = 0.0) -> np.ndarray:
-    """``pick_jitter``: offsets uniform in a ball of this fraction of the grasp radius;
+    """``pick_jitter``: offsets uniform in a ball of this multiple of the grasp radius;
     ``uniform_pick_fraction``: the probability that a picker's pick is uniform in the action
     bounds instead."""
     space = env.action_space
