@@ -121,8 +121,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def parse(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Overrides may also follow the options (`run exp.yaml --only convert key=value`), which
+    argparse alone refuses for a positional list."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        if hasattr(args, "overrides") and all("=" in x and not x.startswith("-") for x in extra):
+            args.overrides = [*args.overrides, *extra]
+        else:
+            parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse(argv)
     import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
     from orchestrator.bus.session import ZenohConfigError
     from orchestrator.config import ConfigError

@@ -35,6 +35,15 @@ def test_validate_prints_the_resolved_config_and_the_plan(experiment, capsys):
     assert "# stages: count@" in out and "-> total@" in out
 
 
+def test_overrides_may_follow_the_options_and_unknown_options_are_refused(experiment, capsys):
+    assert main(["validate", str(experiment), "--sweep", "stages.total.scale=2,4", "stages.count.items=5"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("items: 5") == 2 and out.count("# sweep point") == 2
+    with pytest.raises(SystemExit) as e:
+        main(["validate", str(experiment), "--bogus"])
+    assert e.value.code == 2
+
+
 def test_validate_names_file_line_and_key_of_a_mistake(experiment, tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("extends: exp.yaml\nstages:\n  total:\n    scale: many\n")
