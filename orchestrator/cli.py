@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--artifacts", default=os.environ.get("MAIL_ARTIFACTS"), help="artifact root as this host sees it (default: the orchestrator's)")
     sp.add_argument("--kinds", action="append", default=None, metavar="KIND[,KIND]", help="stage kinds to run (default all)")
     sp.add_argument("--slots", type=int, default=1, help="jobs at once (default 1)")
+    sp.add_argument("--torch-threads", type=int, default=None, metavar="N",
+                    help="torch threads of this worker (default: every core; split the cores between workers on one host)")
     sp.add_argument("--mode", choices=["client", "peer"], default="client")
     sp.add_argument("--connect-wait", type=float, default=None, metavar="SECONDS",
                     help="how long to wait for the orchestrator at start-up before giving up with exit code 3 (default 300)")
@@ -204,7 +206,8 @@ def cmd_worker(args, console: Console) -> int:
     if args.connect_wait is not None and args.connect_wait < 0:
         raise UsageError("--connect-wait must not be negative")
     settings = WorkerSettings(connect=args.connect or [DEFAULT_ENDPOINT], artifacts=args.artifacts, kinds=kinds,
-                              slots=args.slots, mode=args.mode, prefix=args.prefix, zenoh_config=args.zenoh_config, **extra)
+                              slots=args.slots, mode=args.mode, prefix=args.prefix, zenoh_config=args.zenoh_config,
+                              torch_threads=args.torch_threads, **extra)
     try:
         worker_main(settings.model_dump_json())
     except ValueError as e:

@@ -58,7 +58,8 @@ def run_embedded(
             run_ids, _ = orch.scheduler.submit(resolved, only=list(only), force=list(force))
             console.print(f"[bold]runs:[/bold] {', '.join(run_ids)}  ([dim]artifacts {orch.store.root}, "
                           f"{n_workers} worker(s), logs {log_dir}[/dim])")
-            ws = WorkerSettings(connect=[endpoint], prefix=prefix, artifacts=artifacts)
+            ws = WorkerSettings(connect=[endpoint], prefix=prefix, artifacts=artifacts,
+                                torch_threads=max(1, (os.cpu_count() or 1) // n_workers))
             for i in range(n_workers):
                 p = ctx.Process(target=worker_main, args=(ws.model_dump_json(), prepare, str(log_dir / f"worker-{i}.log")),
                                 name=f"mail-worker-{i}")

@@ -68,6 +68,9 @@ class WorkerSettings(BaseModel):
     result_deadline_s: float = Field(900.0, gt=0, description="how long to keep reporting a result to an absent orchestrator")
     connect_wait_s: float = Field(300.0, ge=0, description="how long to wait for the orchestrator at start-up")
     progress_interval_s: float = Field(0.1, ge=0)
+    torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads of this process (default: "
+                                                              "torch's own, every core); workers sharing a host "
+                                                              "should split its cores, or their threads thrash")
 
 
 def default_worker_id() -> str:
@@ -315,6 +318,10 @@ def worker_main(settings_json: str, prepare: Callable[[], None] | None = None, l
     import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
 
     settings = WorkerSettings.model_validate_json(settings_json)
+    if settings.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(settings.torch_threads)
     worker = Worker(settings)
     done = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

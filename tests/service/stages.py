@@ -67,7 +67,9 @@ class Total(Stage):
         total = self.config.scale * sum(values)
         (ctx.output_dir / "total.json").write_text(json.dumps(total))
         ctx.log(f"total is {total}")
-        return {"total": total, "upstream_n": ctx.input_metrics["values"][0]["n"]}
+        import torch
+
+        return {"total": total, "upstream_n": ctx.input_metrics["values"][0]["n"], "torch_threads": torch.get_num_threads()}
 
 
 class BoomConfig(StageConfig):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import textwrap
 
 from rich.console import Console
@@ -31,6 +32,8 @@ def test_embedded_run_succeeds_then_is_cached_and_fails_clearly(tmp_path, capsys
     report = json.loads((runs[0] / "report.json").read_text())
     assert report["status"] == "succeeded"
     assert report["stages"]["total"]["metrics"]["total"] == 2 * sum(i * i for i in range(6))
+    # two workers on this host split its cores instead of each running torch on all of them
+    assert report["stages"]["total"]["metrics"]["torch_threads"] == max(1, (os.cpu_count() or 1) // 2)
     assert (tmp_path / "artifacts" / "logs" / "worker-0.log").is_file()
 
     assert run_embedded(resolve(str(path)), artifacts=artifacts, workers=1, console=console,
