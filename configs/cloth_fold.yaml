@@ -9,7 +9,7 @@ env:
   cloth: {resolution: 16}
 stages:
   teacher_demos: {episodes: 20, episodes_per_shard: 10}
-  random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false}
+  random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false, pick_jitter: 1.2}
   demo1p: {episodes: 20, episodes_per_shard: 10}
   dynamics: {epochs: 150}
   convert: {demos_per_shard: 5}
