@@ -14,6 +14,7 @@ from rich.table import Table
 
 from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import BadMessage, LogLine, Progress as ProgressMsg, RunEvent, RunStatus
+from workers.stats import summary_text
 
 PERF_KEY = "normalized_performance"
 
@@ -103,8 +104,7 @@ def summary_table(statuses: list[RunStatus]) -> Table:
     for st in statuses:
         for s in st.stages:
             perf = s.metrics.get(PERF_KEY)
-            perf_text = (f"{perf['mean']:.3f} ± {perf['std']:.3f} (n={perf['n']})"
-                         if isinstance(perf, dict) and "mean" in perf else "")
+            perf_text = summary_text(perf)
             others = ", ".join(f"{k}={_short(v)}" for k, v in s.metrics.items() if k != PERF_KEY and not isinstance(v, (dict, list)))
             color = {"succeeded": "green", "failed": "red", "cancelled": "yellow"}.get(s.status, "white")
             table.add_row(*([st.run_id] if many else []), s.name, s.kind, f"[{color}]{s.status}[/{color}]",

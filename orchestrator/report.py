@@ -11,6 +11,7 @@ from typing import Any
 
 from orchestrator.store.artifacts import ArtifactStore, run_key
 from orchestrator.store.state import StateDB, loads
+from workers.stats import summary_text
 
 PERF_KEY = "normalized_performance"
 
@@ -98,7 +99,7 @@ def render_markdown(report: dict[str, Any]) -> str:
               "| --- | --- | --- | --- | --- | --- |"]
     for name, s in report["stages"].items():
         perf = s["metrics"].get(PERF_KEY)
-        perf_text = f"{perf['mean']:.3f} ± {perf['std']:.3f} (n={perf['n']})" if isinstance(perf, dict) and "mean" in perf else ""
+        perf_text = summary_text(perf)
         duration = f"{s['duration_s']:.1f}" if s["duration_s"] is not None else ""
         lines.append(f"| {name} | {s['kind']} | {s['status']} | {'yes' if s['cached'] else 'no'} | {duration} | {perf_text} |")
     lines += _results(report)

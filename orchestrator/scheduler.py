@@ -12,6 +12,7 @@ shards plus a merge) workers lease.
 
 from __future__ import annotations
 
+import logging
 import time
 import traceback
 import uuid
@@ -37,6 +38,8 @@ from orchestrator.store.artifacts import ArtifactStore, run_key, shard_key, shar
 from orchestrator.store.state import StateDB, dumps, loads
 from workers.stages import registry
 from workers.stages.base import Upstream
+
+log = logging.getLogger("mail.scheduler")
 
 TERMINAL = ("succeeded", "failed", "cancelled")
 
@@ -481,7 +484,12 @@ class Scheduler:
         self.db.after_commit(lambda: self._on_event(event))
 
     def _write_report(self, run_id: str) -> None:
-        write_report(self.db, self.store, run_id)
+        """The report is a view of the state, rewritten at every change: one that cannot be
+        rendered is logged and skipped, never allowed to stop the scheduling that called it."""
+        try:
+            write_report(self.db, self.store, run_id)
+        except Exception:
+            log.exception("could not write the report of run %s", run_id)
 
 
 def _job_label(job: Any) -> str:

@@ -79,3 +79,11 @@ def test_a_policy_without_episodes_shows_n_zero_and_unfinished_evaluations_are_l
     run["stages"]["evaluate"].update(status="running", files=[])
     md = render_markdown(run)
     assert "MAIL policy" not in md and "| D_teacher (`teacher_demos`) |" in md and "evaluate-ee/normalized" not in md
+
+
+def test_a_dataset_with_nothing_kept_reads_as_empty_in_the_stage_table():
+    """convert's D_student is empty when no attempt passes the threshold: its summary has no
+    numbers (NaN becomes null in JSON), and the report must still render."""
+    empty = {"mean": None, "std": None, "median": None, "p25": None, "p75": None, "n": 0}
+    md = render_markdown(report({"convert": stage("convert", "stages/c-1", {"normalized_performance": empty})}))
+    assert "| convert | convert | succeeded | no |" in md and "— (n=0)" in md

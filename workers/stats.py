@@ -19,3 +19,13 @@ def performance_summary(values: Iterable[float]) -> dict[str, float | int]:
     p25, median, p75 = np.percentile(v, [25, 50, 75])
     return {"mean": float(v.mean()), "std": float(v.std()), "median": float(median),
             "p25": float(p25), "p75": float(p75), "n": int(v.size)}
+
+
+def summary_text(summary: object) -> str:
+    """``mean ± std (n=…)`` of a summary for tables; an empty one (n = 0: nothing kept, say)
+    reads as such instead of failing on its missing numbers."""
+    if not isinstance(summary, dict) or "n" not in summary:
+        return ""
+    if not summary["n"] or summary.get("mean") is None:
+        return f"— (n={summary['n']})"
+    return f"{summary['mean']:.3f} ± {summary['std']:.3f} (n={summary['n']})"
