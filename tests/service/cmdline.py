@@ -6,10 +6,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import sqlite3
 import subprocess
 import sys
 from pathlib import Path
+
+from tests.service.harness import db_rows
 
 REPO = str(Path(__file__).resolve().parents[2])
 
@@ -44,15 +45,6 @@ def lease_config(lease_ms: int, keep_alive: int = 4) -> dict:
     return {"transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": keep_alive}}}}
 
 
-def db_rows(artifacts: Path, sql: str, params: tuple = ()) -> list[tuple]:
-    path = artifacts / "state" / "orchestrator.sqlite"
-    if not path.exists():
-        return []
-    con = sqlite3.connect(path, timeout=5)
-    try:
-        return con.execute(sql, params).fetchall()
-    finally:
-        con.close()
 
 
 def stage_attempts(artifacts: Path, run_id: str, stage: str) -> list[tuple]:

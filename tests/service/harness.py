@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import sqlite3
 import threading
 import time
 from collections.abc import Callable
@@ -88,3 +89,15 @@ class Bus:
 
 def orchestrator_settings(endpoint: str, artifacts: Path, **extra) -> OrchestratorSettings:
     return OrchestratorSettings(artifacts=str(artifacts), listen=[endpoint], lease_park_s=1.0, recovery_grace_s=1.5, **extra)
+
+
+def db_rows(artifacts: Path, sql: str, params: tuple = ()) -> list[tuple]:
+    """Rows of the orchestrator's SQLite state under an artifact root (none before it exists)."""
+    path = artifacts / "state" / "orchestrator.sqlite"
+    if not path.exists():
+        return []
+    con = sqlite3.connect(path, timeout=5)
+    try:
+        return con.execute(sql, params).fetchall()
+    finally:
+        con.close()

@@ -7,12 +7,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import sqlite3
 import textwrap
 
 from orchestrator.store.artifacts import checkpoint_key
 
-from tests.service.harness import wait_for
+from tests.service.harness import db_rows, wait_for
 
 STEPS = 40
 
@@ -27,12 +26,6 @@ def write_experiment(tmp_path, steps: int, seconds_per_step: float) -> str:
     return str(path)
 
 
-def db_rows(artifacts, sql, params=()):
-    con = sqlite3.connect(artifacts / "state" / "orchestrator.sqlite")
-    try:
-        return con.execute(sql, params).fetchall()
-    finally:
-        con.close()
 
 
 def job_output(artifacts) -> str | None:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import sqlite3
 import textwrap
 
 import pytest
@@ -16,7 +15,7 @@ from orchestrator.bus.messages import Ack, LeaseReply, LogLine, Progress, Submit
 from orchestrator.bus.session import open_session
 from orchestrator.client import Client
 
-from tests.service.harness import Bus, orchestrator_settings, spawn_orchestrator, stop_process, wait_for
+from tests.service.harness import Bus, db_rows, orchestrator_settings, spawn_orchestrator, stop_process, wait_for
 
 SQUARES_8 = sum(i * i for i in range(8))
 
@@ -36,12 +35,6 @@ def two_stage(tmp_path, seconds_per_item: float = 0.0, items: int = 8, per_shard
         """)
 
 
-def db_rows(artifacts, sql, params=()):
-    con = sqlite3.connect(artifacts / "state" / "orchestrator.sqlite")
-    try:
-        return con.execute(sql, params).fetchall()
-    finally:
-        con.close()
 
 
 def report(artifacts, run_id):

@@ -30,7 +30,7 @@ from workers.plots import comparison_histogram
 from workers.sim import ThreeBoxesConfig, make_env
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Input, Shard, Stage, StageConfig
-from workers.stages.datagen import EPISODES_FILE, PERF_KEY, log_observation
+from workers.stages.datagen import EPISODES_FILE, PERF_KEY, log_observation, morphology
 from workers.stages.envconfig import EnvConfig
 from workers.stages.registry import register
 from workers.stats import performance_summary
@@ -214,11 +214,11 @@ class _Logs:
                 "plan_costs": conversion.plan_costs}
         for writer in (self.attempts, self.kept) if kept else (self.attempts,):
             writer.begin_episode(demo.index, num_pickers=self.pickers, variant=variant.model_dump(mode="json"),
-                                 seed=demo.seed, morphology=f"{self.pickers} picker{'s' if self.pickers > 1 else ''}")
-            log_observation(writer, observations[0], env)
+                                 seed=demo.seed, morphology=morphology(self.pickers))
+            log_observation(writer, observations[0])
             for step, obs in zip(steps, observations[1:]):
                 writer.step(**step, info=info)
-                log_observation(writer, obs, env)
+                log_observation(writer, obs)
             writer.end_episode(performance=env.performance(), normalized_performance=final)
         return {"teacher_demo": demo.index, "final_normalized": final, "kept": kept,
                 "teacher_final_normalized": demo.final_normalized_performance,

@@ -95,14 +95,14 @@ class EpisodeStage(Stage):
                 policy = self.policy()
                 ts = env.reset(variant)
                 log.begin_episode(i, num_pickers=self.pickers, variant=variant.model_dump(mode="json"), seed=self.seed,
-                                  morphology=f"{self.pickers} picker{'s' if self.pickers > 1 else ''}")
-                log_observation(log, ts.observation, env)
+                                  morphology=morphology(self.pickers))
+                log_observation(log, ts.observation)
                 for _ in range(self.horizon):
                     action = np.asarray(policy(env, rng), dtype=np.float64)
                     ts = env.step(action)
                     log.step(action, reward=float(ts.reward), performance=env.performance(),
                              normalized_performance=env.normalized_performance())
-                    log_observation(log, ts.observation, env)
+                    log_observation(log, ts.observation)
                 finals.append(env.normalized_performance())
                 firsts.append(env.initial_performance)
                 log.end_episode(performance=env.performance(), normalized_performance=finals[-1])
@@ -127,8 +127,15 @@ class EpisodeStage(Stage):
         }
 
 
-def log_observation(log: TrajectoryWriter, obs: dict[str, np.ndarray], env) -> None:
-    boxes = env.task.cfg.task == "three_boxes"
+def morphology(pickers: int) -> str:
+    """The episode's morphology as the MCAP files name it."""
+    return f"{pickers} picker{'s' if pickers > 1 else ''}"
+
+
+def log_observation(log: TrajectoryWriter, obs: dict[str, np.ndarray]) -> None:
+    """One state of an episode; ThreeBoxes' particles are its boxes, so they are also logged as
+    objects (poses Foxglove draws)."""
+    boxes = log.task == "three_boxes"
     log.observe(particles=obs["particles"], image=obs.get("image"), pickers=obs["pickers"],
                 objects=obs["particles"] if boxes else None)
 

@@ -242,13 +242,13 @@ class Deploy(Stage):
                 ts = env.reset(variant)
                 log.begin_episode(j, num_pickers=1, variant=variant.model_dump(mode="json"), seed=c.seed,
                                   morphology="1 picker")
-                log_observation(log, ts.observation, env)
+                log_observation(log, ts.observation)
                 for _ in range(c.env.horizon):
                     action = policy.act(ts.observation["image"]) if policy else script(env, None)
                     ts = env.step(action)
                     log.step(action, reward=float(ts.reward), performance=env.performance(),
                              normalized_performance=env.normalized_performance())
-                    log_observation(log, ts.observation, env)
+                    log_observation(log, ts.observation)
                 finals.append(env.normalized_performance())
                 log.end_episode(performance=env.performance(), normalized_performance=finals[-1])
                 ctx.progress(j + 1, 2 * c.episodes, "episodes")

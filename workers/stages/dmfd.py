@@ -27,7 +27,7 @@ from workers.plots import learning_curve
 from workers.sim.vector_env import EnvResult, VectorEnv
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Input, Stage
-from workers.stages.datagen import EPISODES_FILE
+from workers.stages.datagen import EPISODES_FILE, log_observation, morphology
 from workers.stages.registry import register
 from workers.trajlog import Episode, TrajectoryReader, TrajectoryWriter
 
@@ -83,23 +83,18 @@ class _TrainingLog:
 
     def __init__(self, writer: TrajectoryWriter, cfg: DMfDConfig, seed: int):
         self.writer, self.cfg, self.seed = writer, cfg, seed
-        self.boxes = cfg.env.task == "three_boxes"
 
     def __call__(self, index: int, variant: TaskVariant, observations: list[dict[str, np.ndarray]],
                  results: list[EnvResult], actions: np.ndarray) -> None:
         log, k = self.writer, self.cfg.pickers
         log.begin_episode(index, num_pickers=k, variant=variant.model_dump(mode="json"), seed=self.seed,
-                          morphology=f"{k} picker{'s' if k > 1 else ''}")
-        self._observe(observations[0])
+                          morphology=morphology(k))
+        log_observation(self.writer, observations[0])
         for action, result in zip(actions, results):
             log.step(action, reward=result.reward, performance=result.performance,
                      normalized_performance=result.normalized_performance)
-            self._observe(result.observation)
+            log_observation(self.writer, result.observation)
         log.end_episode(performance=results[-1].performance, normalized_performance=results[-1].normalized_performance)
-
-    def _observe(self, obs: dict[str, np.ndarray]) -> None:
-        self.writer.observe(particles=obs["particles"], image=obs.get("image"), pickers=obs["pickers"],
-                            objects=obs["particles"] if self.boxes else None)
 
 
 @register

@@ -32,7 +32,7 @@ from workers.models.image_policy import ImagePolicy
 from workers.plots import box_plot
 from workers.sim import ThreeBoxesConfig, VariantSampler, make_env
 from workers.stages.base import Input, Shard, Stage, StageConfig
-from workers.stages.datagen import EPISODES_FILE, PERF_KEY, log_observation
+from workers.stages.datagen import EPISODES_FILE, PERF_KEY, log_observation, morphology
 from workers.stages.envconfig import EnvConfig
 from workers.stages.registry import register
 from workers.stats import performance_summary
@@ -134,11 +134,11 @@ class Evaluate(Stage):
                     variant = sampler(c.variant_offset + j)
                     ts = env.reset(variant)
                     log.begin_episode(index, num_pickers=k, variant=variant.model_dump(mode="json"), seed=seed,
-                                      morphology=f"{k} picker{'s' if k > 1 else ''}")
+                                      morphology=morphology(k))
                     video = RolloutVideo(env, out_dir / VIDEO_PATTERN.format(index), c.video,
                                          title=f"seed {seed} episode {j}") if index < c.video_episodes else None
                     with video or nullcontext():
-                        log_observation(log, ts.observation, env)
+                        log_observation(log, ts.observation)
                         for t in range(horizon):
                             if video:
                                 video.state(t, env.normalized_performance())
@@ -146,7 +146,7 @@ class Evaluate(Stage):
                             ts = env.step(action)
                             log.step(action, reward=float(ts.reward), performance=env.performance(),
                                      normalized_performance=env.normalized_performance())
-                            log_observation(log, ts.observation, env)
+                            log_observation(log, ts.observation)
                         final = env.normalized_performance()
                         if video:
                             video.state(horizon, final)
