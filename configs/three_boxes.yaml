@@ -8,8 +8,8 @@ env:
   horizon: 3
 stages:
   teacher_demos:
-    episodes: 20
-    episodes_per_shard: 10
+    episodes: 100         # the paper's count: the image policy needs ~100 demos (20 imitate at ~0.5)
+    episodes_per_shard: 50
   random_data:
     episodes: 2000
     episodes_per_shard: 500
@@ -22,11 +22,14 @@ stages:
   dynamics:
     epochs: 200
   convert:
-    demos_per_shard: 10
+    demos_per_shard: 50
   dmfd:
-    env_steps: 1500
+    pretrain_updates: 1000   # learn D_student first (the buffer holds only demonstrations)
+    env_steps: 600
+    validate_every: 200
+    validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
-    pretrain_updates: 500
+    torch_threads: 2         # it runs alone: every other stage before it has finished
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
   deploy:

@@ -83,7 +83,7 @@ def main() -> None:
             predictor = DynamicsPredictor.load(args.model_dir, device=args.device)
         else:
             predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
-        planner = PlannerConfig()
+        planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
         with make_env(task_cfg, 1, seed=args.seed) as env:
             conversion = convert_demo(states, variant, env, LearnedModel(predictor), planner,

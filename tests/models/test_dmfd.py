@@ -201,3 +201,21 @@ def test_teacher_demonstrations_and_bad_mixtures_are_refused():
     with pytest.raises(ValidationError, match="none"):
         DMfDConfig(demos={"student": 1.0, "none": 1.0})
     assert DMfDConfig(demos={"student": 3, "demo1p": 1}).demo_weights == {"student": 0.75, "demo1p": 0.25}
+
+
+def test_a_demo_fraction_of_every_batch_comes_from_the_demonstrations():
+    buffer = ReplayBuffer(100, 32, 12, 6)
+    for i in range(100):
+        buffer.add(np.zeros((32, 32, 3), np.uint8), np.zeros(12), np.zeros(6), float(i), np.zeros((32, 32, 3), np.uint8),
+                   np.zeros(12), False, demo=i < 5)
+    rng = np.random.default_rng(0)
+    demo_rewards = set(range(5))
+    mixed = buffer.sample(200, rng, torch.device("cpu"), demo_fraction=0.5).rewards.numpy()
+    assert np.isin(mixed[:100], list(demo_rewards)).all()
+    assert np.isin(mixed, list(demo_rewards)).mean() < 0.6  # the rest is uniform: about 5% demos
+    uniform = buffer.sample(2000, rng, torch.device("cpu")).rewards.numpy()
+    assert 0.02 < np.isin(uniform, list(demo_rewards)).mean() < 0.09
+    empty = ReplayBuffer(10, 32, 12, 6)
+    empty.add(np.zeros((32, 32, 3), np.uint8), np.zeros(12), np.zeros(6), 7.0, np.zeros((32, 32, 3), np.uint8),
+              np.zeros(12), False)
+    assert (empty.sample(8, rng, torch.device("cpu"), demo_fraction=0.5).rewards.numpy() == 7.0).all()

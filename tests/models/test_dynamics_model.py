@@ -130,3 +130,4 @@ def test_rollout_feeds_each_prediction_back(box_episodes):
             delta, state = model(positions[:, None], actions[:, t:t + 1], state)
             positions = positions + delta[:, 0]
             torch.testing.assert_close(out[:, t], positions)
+

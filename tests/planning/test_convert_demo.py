@@ -4,9 +4,10 @@ the schedule are on trial)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from workers.planning.convert import PlannerConfig, convert_demo
-from workers.planning.models import SimulatorModel
+from workers.planning.convert import PlannerConfig, _verified_step, convert_demo
+from workers.planning.models import PlanStart, SimulatorModel
 from workers.sim import ThreeBoxesConfig, make_env
 from workers.sim.policies import teacher_policy
 
@@ -28,3 +29,53 @@ def test_a_one_picker_student_reaches_the_three_box_teachers_goal():
             student.step(action)
         assert student.normalized_performance() > 0.9
         assert np.abs(student.task.get_observation(student.physics)["particles"] - goal).max() < 0.03
+
+
+class _StillModel:
+    """A model that believes nothing ever moves: every real step contradicts it."""
+
+    num_pickers = 1
+
+    def predict(self, start, actions):
+        return np.broadcast_to(start.particles, (*actions.shape[:2], *np.shape(start.particles))).copy()
+
+
+def _box_start():
+    cfg = ThreeBoxesConfig(camera={"render": False})
+    env = make_env(cfg, 1)
+    variant = env.sampler(0)
+    particles = env.reset(variant).observation["particles"]
+    return env, variant, particles
+
+
+def test_a_verified_step_executes_the_first_candidate_whose_outcome_was_predicted():
+    env, variant, particles = _box_start()
+    with env, make_env(ThreeBoxesConfig(camera={"render": False}), 1) as oracle:
+        start = PlanStart(particles, variant, np.zeros((0, 6)))
+        moves = teacher_policy("three_boxes")(env, np.random.default_rng(0))  # box moves onto its goal
+        candidates = np.stack([moves, np.zeros(6) - 1.0])[:, None]
+        action, reached, tried = _verified_step(env, SimulatorModel(oracle), start, candidates, particles, 0.25)
+        assert tried == 1 and np.array_equal(action, candidates[0, 0])
+        np.testing.assert_allclose(reached, env.task.get_observation(env.physics)["particles"])
+
+
+def test_when_no_outcome_was_predicted_the_one_closest_to_the_goal_is_executed():
+    env, variant, particles = _box_start()
+    with env:
+        start = PlanStart(particles, variant, np.zeros((0, 6)))
+        moves = teacher_policy("three_boxes")(env, np.random.default_rng(0))
+        env.reset(variant)
+        goal = env.step(moves).observation["particles"]
+        away = moves.copy()
+        away[3] = -1.0  # the same box, carried to the line's near end instead
+        candidates = np.stack([away, moves])[:, None]
+        env.reset(variant)
+        action, reached, tried = _verified_step(env, _StillModel(), start, candidates, goal, 0.25)
+        assert tried == 2 and np.array_equal(action, moves)
+        np.testing.assert_allclose(reached, goal, atol=1e-9)
+        np.testing.assert_allclose(env.task.get_observation(env.physics)["particles"], goal, atol=1e-9)
+
+
+def test_verification_needs_mpc():
+    with pytest.raises(ValueError, match="mpc"):
+        PlannerConfig(mode="open_loop", verify_candidates=4)

@@ -68,3 +68,18 @@ def test_a_warm_start_is_used():
 def test_bad_sizes_are_refused():
     with pytest.raises(ValueError, match="population"):
         optimize(CEMConfig(), quadratic(TARGET), 2, 3, population=0, iterations=1, rng=np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("cfg", [CEMConfig(), MPPIConfig(), CMAESConfig(), RandomConfig()], ids=lambda c: c.name)
+def test_a_plan_ranks_the_best_candidates_seen_over_all_iterations(cfg):
+    seen: list[np.ndarray] = []
+    cost = quadratic(TARGET, seen)
+    plan = optimize(cfg, cost, 2, 3, population=50, iterations=4, rng=np.random.default_rng(3), keep=5)
+    samples = np.concatenate(seen)
+    every_cost = cost(samples)
+    assert plan.ranked.shape == (5, 2, 3) and plan.ranked_costs.shape == (5,)
+    np.testing.assert_allclose(plan.ranked_costs, np.sort(every_cost)[:5])
+    np.testing.assert_allclose(cost(plan.ranked), plan.ranked_costs)
+    np.testing.assert_array_equal(plan.ranked[0], plan.actions)
+    with pytest.raises(ValueError, match="keep"):
+        optimize(cfg, cost, 2, 3, population=50, iterations=1, rng=np.random.default_rng(3), keep=0)

@@ -25,6 +25,8 @@ Choices where the paper leaves room, each a config field:
   earns `imitation_weight` × −(mean particle distance to the demonstration's next state) on top
   of the task reward, while the demonstration has a next state.
 - the replay buffer is one ring: when it is full the oldest transitions go, demonstrations too.
+- `demo_batch_fraction` of every batch comes from the demonstrations (the rest uniformly from
+  the whole buffer), so exploration never crowds them out of L_A.
 """
 
 from __future__ import annotations
@@ -74,6 +76,10 @@ class DMfDConfig(StageConfig):
                                "that ratio. teacher is refused: its actions are the teacher's morphology")
     demo_episodes: int | None = Field(None, ge=1, description="demonstration episodes pre-filling the buffer; default: "
                                                               "every one (a mixture: as many as its ratio allows)")
+    demo_batch_fraction: float = Field(
+        0.5, ge=0, le=1, description="share of every update's batch drawn from the demonstration transitions (the rest "
+                                     "uniformly from the whole buffer): once exploration outnumbers a few hundred demo "
+                                     "transitions, uniform batches have L_A imitate mostly the agent's own exploration")
     # networks
     actor: ActorConfig = ActorConfig()
     critic_encoder: EncoderConfig = EncoderConfig()
@@ -237,8 +243,15 @@ class ReplayBuffer:
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, batch_size: int, rng: np.random.Generator, device: torch.device) -> Batch:
-        idx = rng.integers(0, self.size, batch_size)
+    def sample(self, batch_size: int, rng: np.random.Generator, device: torch.device, demo_fraction: float = 0.0) -> Batch:
+        """Uniform over the filled part, except that ``demo_fraction`` of the batch (rounded) is
+        drawn from the demonstration transitions still held, when there are any."""
+        n_demo = round(demo_fraction * batch_size)
+        demo_idx = np.flatnonzero(self.demo[: self.size]) if n_demo else np.empty(0, np.int64)
+        if len(demo_idx) == 0:
+            n_demo = 0
+        idx = np.concatenate([demo_idx[rng.integers(0, len(demo_idx), n_demo)] if n_demo else np.empty(0, np.int64),
+                              rng.integers(0, self.size, batch_size - n_demo)])
 
         def t(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(a[idx]).to(device)
@@ -360,7 +373,7 @@ class Agent:
 
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         cfg = self.cfg
-        batch = buffer.sample(cfg.batch_size, self.rng, self.device)
+        batch = buffer.sample(cfg.batch_size, self.rng, self.device, cfg.demo_batch_fraction)
         images = random_shift(batch.images, cfg.image_pad, self.augment_gen)
         next_images = random_shift(batch.next_images, cfg.image_pad, self.augment_gen)
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from workers.planning.costs import CostConfig, step_weights
 from workers.planning.models import ForwardModel, Objective, PlanStart
@@ -47,9 +47,28 @@ class PlannerConfig(BaseModel):
     iterations: int | None = Field(None, ge=1, description="optimizer iterations per plan; default: the paper's")
     optimizer: OptimizerConfig = Field(default_factory=CEMConfig, description="cem, cmaes, mppi or random")
     cost: CostConfig = Field(default_factory=CostConfig)
+    verify_candidates: int = Field(8, ge=0, description="mpc: try up to this many of the plan's best first "
+                                                        "steps in the true simulator, in the model's order, and "
+                                                        "execute the first whose outcome the model predicted (0: "
+                                                        "execute the best, unchecked, as the reference does)")
+    verify_tolerance: float = Field(0.0, ge=0, description="a step is as predicted when the mean particle distance "
+                                                           "between outcome and prediction is at most this times the "
+                                                           "larger of the two motions; 0: try every candidate and "
+                                                           "execute the one whose outcome came closest to the goal")
     match_intermediate: bool = Field(False, description="multiple shooting: student step h is matched to the "
                                                         "teacher's state at the same fraction of its demo, not "
                                                         "only to the final state")
+
+    @model_validator(mode="after")
+    def _verify_needs_mpc(self) -> PlannerConfig:
+        if self.verify_candidates and self.mode != "mpc" and "verify_candidates" in self.model_fields_set:
+            raise ValueError("verify_candidates checks executed steps, so it needs mode: mpc")
+        return self
+
+    @property
+    def candidates_to_verify(self) -> int:
+        """verify_candidates in mpc; open loop executes nothing while planning, so nothing is verified."""
+        return self.verify_candidates if self.mode == "mpc" else 0
 
     def budget_for(self, task: str) -> tuple[int, int]:
         budget, iterations = PAPER_BUDGETS[task]
@@ -70,6 +89,7 @@ class Conversion:
     evaluations: int = 0  # candidate sequences scored
     plan_costs: list[float] = field(default_factory=list)  # best predicted cost of each plan
     optimized: bool = True  # False: the teacher's actions padded with idle pickers
+    tried: list[int] = field(default_factory=list)  # per executed step, the candidates tried (verify_candidates)
 
 
 def student_goals(teacher_states: np.ndarray, horizon: int, match_intermediate: bool) -> np.ndarray:
@@ -104,18 +124,56 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
         start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))
         objective = Objective(goals[t:t + steps], step_weights(cfg.cost.steps, steps), cfg.cost.distance)
         plan = optimize(cfg.optimizer, lambda a: model.costs(start, a, objective), steps, action_dim, population,
-                        iterations, rng, mean, std)
+                        iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify))
         result.evaluations += plan.evaluations
         result.plan_costs.append(plan.cost)
         if cfg.mode == "open_loop":
             executed.extend(plan.actions)
             break
-        executed.append(plan.actions[0])
-        particles = env.step(plan.actions[0]).observation["particles"]
+        if cfg.candidates_to_verify:
+            action, particles, tried = _verified_step(env, model, start, plan.ranked[:, :1], goals[t], cfg.verify_tolerance)
+            result.tried.append(tried)
+        else:
+            action = plan.actions[0]
+            particles = env.step(action).observation["particles"]
+        executed.append(action)
         mean, std = _shifted(plan.mean, plan.std, cfg)
     result.actions = np.asarray(executed)
     result.seconds = time.perf_counter() - started
     return result
+
+
+def _verified_step(env: PickPlaceEnv, model: ForwardModel, start: PlanStart, candidates: np.ndarray,
+                   goal: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Execute the first of ``candidates`` (K, 1, A) whose true outcome the model predicted (with
+    a tolerance), else the one whose outcome came closest to ``goal``. A planner exploits the
+    model's mistakes (a grasp it believes in that misses, a drop it believes lands where it
+    aims); the true simulator, which mpc executes in anyway, catches them. Returns the action,
+    the state it reached, and how many were tried."""
+    predicted = model.predict(start, candidates)[:, 0]
+    now = np.asarray(start.particles, dtype=np.float64)
+    outcomes: list[np.ndarray] = []
+    for k, (action, expected) in enumerate(zip(candidates[:, 0], predicted)):
+        if k:
+            _replay(env, start)
+        reached = np.asarray(env.step(action).observation["particles"], dtype=np.float64)
+        outcomes.append(reached)
+        mismatch = np.linalg.norm(reached - expected, axis=1).mean()
+        motion = max(np.linalg.norm(reached - now, axis=1).mean(), np.linalg.norm(expected - now, axis=1).mean())
+        if tolerance > 0 and mismatch <= tolerance * motion:
+            return action, reached, k + 1
+    best = int(np.argmin([np.linalg.norm(o - goal, axis=1).mean() for o in outcomes]))
+    if best != len(outcomes) - 1:
+        _replay(env, start)
+        env.step(candidates[best, 0])
+    return candidates[best, 0], outcomes[best], len(outcomes)
+
+
+def _replay(env: PickPlaceEnv, start: PlanStart) -> None:
+    """Back to the state the plan started from (MuJoCo is deterministic: reset and redo)."""
+    env.reset(start.variant)
+    for a in start.history:
+        env.step(a)
 
 
 def _shifted(mean: np.ndarray, std: np.ndarray, cfg: PlannerConfig) -> tuple[np.ndarray | None, np.ndarray | None]:

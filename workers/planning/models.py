@@ -41,6 +41,9 @@ class ForwardModel(Protocol):
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         """(P, H, A) normalized actions -> (P,) costs."""
 
+    def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
+        """(P, H, A) normalized actions -> the predicted states after each step (P, H, N, 3)."""
+
 
 class LearnedModel:
     def __init__(self, predictor: DynamicsPredictor):
@@ -58,6 +61,9 @@ class LearnedModel:
                    for chunk in acts.split(self.predictor.chunk_size)]
         return torch.cat(out).double().cpu().numpy()
 
+    def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
+        return self.predictor.rollout(np.asarray(start.particles, np.float32), np.asarray(actions, np.float32)).astype(np.float64)
+
 
 class SimulatorModel:
     def __init__(self, env: PickPlaceEnv):
@@ -65,9 +71,12 @@ class SimulatorModel:
         self.num_pickers = env.num_pickers
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
-        predicted = np.stack([self._rollout(start, seq) for seq in actions])
+        predicted = self.predict(start, actions)
         return trajectory_cost(torch.from_numpy(predicted), torch.from_numpy(objective.goals.astype(np.float64)),
                                torch.from_numpy(objective.weights.astype(np.float64)), objective.distance).numpy()
+
+    def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
+        return np.stack([self._rollout(start, seq) for seq in actions])
 
     def _rollout(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
         self.env.reset(start.variant)

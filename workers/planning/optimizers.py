@@ -67,48 +67,57 @@ class Plan:
     std: np.ndarray  # (H, A)
     evaluations: int
     costs_by_iteration: list[float]  # best cost so far after each iteration
+    ranked: np.ndarray  # (K, H, A) the K lowest-cost candidates evaluated, best first (K = optimize's keep)
+    ranked_costs: np.ndarray  # (K,)
 
 
 def optimize(cfg: OptimizerConfig, cost: CostFn, horizon: int, action_dim: int, population: int, iterations: int,
-             rng: np.random.Generator, mean: np.ndarray | None = None, std: np.ndarray | None = None) -> Plan:
+             rng: np.random.Generator, mean: np.ndarray | None = None, std: np.ndarray | None = None,
+             keep: int = 1) -> Plan:
     """Run `cfg`'s optimizer for `iterations` rounds of `population` candidates. `mean`/`std`
-    (H, A) warm-start the search distribution; they default to 0 and ``cfg.init_std``."""
+    (H, A) warm-start the search distribution; they default to 0 and ``cfg.init_std``. The plan
+    ranks the ``keep`` best candidates (a caller that verifies steps tries them in order)."""
     if population < 1 or iterations < 1:
         raise ValueError(f"need population >= 1 and iterations >= 1, got {population} and {iterations}")
     shape = (horizon, action_dim)
     init_std = getattr(cfg, "init_std", 1.0)
     mean = np.zeros(shape) if mean is None else np.asarray(mean, dtype=float).reshape(shape)
     std = np.full(shape, init_std) if std is None else np.asarray(std, dtype=float).reshape(shape)
+    if keep < 1:
+        raise ValueError(f"keep must be at least 1, got {keep}")
     run = {"cem": _cem, "mppi": _mppi, "cmaes": _cmaes, "random": _random}[cfg.name]
-    return run(cfg, cost, shape, population, iterations, rng, mean, std)
+    return run(cfg, cost, shape, population, iterations, rng, mean, std, _Best(keep))
 
 
 class _Best:
-    """The lowest-cost candidate seen over all iterations."""
+    """The ``keep`` lowest-cost candidates seen over all iterations, best first."""
 
-    def __init__(self) -> None:
-        self.actions: np.ndarray | None = None
-        self.cost = math.inf
+    def __init__(self, keep: int = 1) -> None:
+        self.keep = keep
+        self.ranked: np.ndarray | None = None
+        self.ranked_costs = np.empty(0)
         self.history: list[float] = []
         self.evaluations = 0
 
     def offer(self, samples: np.ndarray, costs: np.ndarray) -> None:
-        i = int(np.argmin(costs))
-        if costs[i] < self.cost:
-            self.cost, self.actions = float(costs[i]), samples[i].copy()
-        self.history.append(self.cost)
+        top = np.argsort(costs, kind="stable")[: self.keep]
+        pool = samples[top] if self.ranked is None else np.concatenate([self.ranked, samples[top]])
+        pool_costs = np.concatenate([self.ranked_costs, np.asarray(costs, dtype=float)[top]])
+        order = np.argsort(pool_costs, kind="stable")[: self.keep]
+        self.ranked, self.ranked_costs = pool[order].copy(), pool_costs[order]
+        self.history.append(float(self.ranked_costs[0]))
         self.evaluations += len(samples)
 
     def plan(self, mean: np.ndarray, std: np.ndarray) -> Plan:
-        return Plan(self.actions, self.cost, mean, std, self.evaluations, self.history)
+        return Plan(self.ranked[0], float(self.ranked_costs[0]), mean, std, self.evaluations, self.history,
+                    self.ranked, self.ranked_costs)
 
 
 def _gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, population: int) -> np.ndarray:
     return np.clip(mean + std * rng.standard_normal((population, *mean.shape)), -1.0, 1.0)
 
 
-def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
-    best = _Best()
+def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
     n_elite = max(1, int(round(cfg.elite_fraction * population)))
     for _ in range(iterations):
         samples = _gaussian(rng, mean, std, population)
@@ -119,10 +128,9 @@ def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean,
     return best.plan(mean, std)
 
 
-def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
     """The noise stays fixed, so the samples never concentrate: the current mean is scored as
     one of them (it is what MPPI would execute)."""
-    best = _Best()
     for _ in range(iterations):
         samples = _gaussian(rng, mean, std, population)
         samples[0] = np.clip(mean, -1.0, 1.0)
@@ -135,13 +143,12 @@ def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mea
     return best.plan(mean, std)
 
 
-def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
+def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
     """Candidates are clipped into the box to be scored; CMA-ES is told the unclipped ones with a
     quadratic penalty on the clipping (cma's own bound handling adapts too slowly for the few
     iterations a conversion budget allows)."""
     import cma  # imported here: only this optimizer needs it
 
-    best = _Best()
     options = {"popsize": max(population, 2), "seed": int(rng.integers(1, 2**31 - 1)), "verbose": -9,
                "CMA_stds": (std / std.mean()).ravel()}
     es = cma.CMAEvolutionStrategy(mean.ravel(), float(std.mean()), options)
@@ -155,8 +162,7 @@ def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, m
     return best.plan(final_mean, np.maximum(np.asarray(es.stds).reshape(shape), cfg.min_std))
 
 
-def _random(cfg: RandomConfig, cost: CostFn, shape, population, iterations, rng, mean, std) -> Plan:
-    best = _Best()
+def _random(cfg: RandomConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
     for _ in range(iterations):
         samples = rng.uniform(-1.0, 1.0, (population, *shape))
         best.offer(samples, np.asarray(cost(samples), dtype=float))

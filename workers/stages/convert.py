@@ -151,6 +151,7 @@ class Convert(Stage):
             "teacher_pickers": pickers["teacher_pickers"],
             "optimizer": c.planner.optimizer.name,
             "mode": c.planner.mode,
+            "verify_candidates": c.planner.candidates_to_verify,
             PERF_KEY: table["student"],
             "comparison": table,
             "seconds_per_demo": performance_summary(seconds),
@@ -224,4 +225,4 @@ class _Logs:
                 "teacher_final_normalized": demo.final_normalized_performance,
                 "seconds": conversion.seconds, "resimulate_seconds": time.perf_counter() - started,
                 "evaluations": conversion.evaluations, "plan_costs": conversion.plan_costs,
-                "optimized": conversion.optimized}
+                "optimized": conversion.optimized, "candidates_tried": conversion.tried}

@@ -65,7 +65,11 @@ class DynamicsConfig(StageConfig):
     # training
     loss: Loss = Field("distance", description="distance (the mean per-particle distance: the l2 metric itself) or mse "
                                                 "(the reference's squared error)")
-    lr: float = Field(1e-3, gt=0, description="Adam learning rate")
+    lr: float = Field(1e-3, gt=0, description="Adam learning rate (at the start, under a schedule)")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        "cosine", description="cosine: the learning rate anneals to lr x final_lr_fraction over `epochs` (the "
+                              "validation loss keeps falling where a constant rate leaves it noisy)")
+    final_lr_fraction: float = Field(0.01, gt=0, le=1, description="the cosine schedule's last rate, as a fraction of lr")
     batch_size: int = Field(32, ge=1, description="episodes per gradient step (each a sequence of `horizon` transitions)")
     epochs: int = Field(300, ge=1)
     patience: int = Field(40, ge=1, description="stop after this many epochs without a better validation loss")
@@ -123,6 +127,8 @@ class Dynamics(Stage):
 
             model = DynamicsModel(self._model_config(data, train_idx)).to(device)
             optimizer = torch.optim.Adam(model.parameters(), lr=c.lr)
+            schedule = (torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=c.epochs, eta_min=c.lr * c.final_lr_fraction)
+                        if c.lr_schedule == "cosine" else None)
             curves: dict[str, list[float]] = {"train": [], "validation": []}
             best_loss, best_epoch, best_state = math.inf, 0, copy.deepcopy(model.state_dict())
             for epoch in range(1, c.epochs + 1):
@@ -137,6 +143,8 @@ class Dynamics(Stage):
                         torch.nn.utils.clip_grad_norm_(model.parameters(), c.grad_clip)
                     optimizer.step()
                     total += loss.item() * len(idx)
+                if schedule is not None:
+                    schedule.step()
                 curves["train"].append(total / len(train_idx))
                 curves["validation"].append(_mean_loss(model, data, val_idx, c.batch_size, device, c.loss))
                 if curves["validation"][-1] < best_loss:
