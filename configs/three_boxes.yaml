@@ -24,7 +24,7 @@ stages:
   convert:
     demos_per_shard: 50
   dmfd:
-    pretrain_updates: 1000   # learn D_student first (the buffer holds only demonstrations)
+    pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
     env_steps: 600
     validate_every: 200
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it

@@ -25,6 +25,10 @@ class CostConfig(BaseModel):
                                             "reference's); final: the last planned state only")
     distance: Distance = Field("l2", description="l2: mean per-particle distance, known correspondence; chamfer: "
                                                  "symmetric nearest-neighbour distance")
+    pick_weight: float = Field(0.1, ge=0, description="adds this times the distance (m) from each planned pick point "
+                                                      "to the nearest particle of the state it acts on, summed over "
+                                                      "steps, averaged over pickers: of plans the model scores alike, "
+                                                      "the one that picks on the object (0: the reference's cost)")
 
 
 def step_weights(steps: Steps, horizon: int) -> np.ndarray:
@@ -45,3 +49,14 @@ def distances(predicted: torch.Tensor, goals: torch.Tensor, distance: Distance) 
 def trajectory_cost(predicted: torch.Tensor, goals: torch.Tensor, weights: torch.Tensor, distance: Distance) -> torch.Tensor:
     """Weighted sum over steps of the distance to each step's goal: (P, H, N, 3) -> (P,)."""
     return distances(predicted, goals, distance) @ weights
+
+
+def pick_distances(before: torch.Tensor, actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """States before each step (P, H, N, 3) and normalized actions (P, H, 6k) -> (P, H): the mean
+    over pickers of the distance from the pick point (decoded into the task frame by the action
+    bounds ``low``/``high``, clipped as the simulator clips) to the nearest particle."""
+    p, h = actions.shape[:2]
+    k = actions.shape[-1] // 6
+    picks = actions[..., : 3 * k].clamp(-1.0, 1.0).reshape(p * h, k, 3)
+    world = low + (picks + 1.0) * 0.5 * (high - low)
+    return torch.cdist(world, before.reshape(p * h, *before.shape[2:])).min(dim=-1).values.mean(dim=-1).reshape(p, h)

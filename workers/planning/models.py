@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from workers.models.predictor import DynamicsPredictor
-from workers.planning.costs import Distance, trajectory_cost
+from workers.planning.costs import Distance, pick_distances, trajectory_cost
 from workers.sim.env import PickPlaceEnv
 from workers.sim.variants import TaskVariant
 
@@ -33,6 +33,22 @@ class Objective:
     goals: np.ndarray  # (H, N, 3) the state wanted after each planned step
     weights: np.ndarray  # (H,) how much each step's distance counts
     distance: Distance
+    pick_weight: float = 0.0  # times the summed distance of the picks to the object (CostConfig.pick_weight)
+    bounds: tuple[np.ndarray, np.ndarray] | None = None  # the action space's (low, high): needed by pick_weight
+
+    def cost(self, start: torch.Tensor, predicted: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Start state (N, 3), predicted states (P, H, N, 3) and their actions (P, H, A), all on one
+        device and dtype -> (P,) costs."""
+        goals = torch.as_tensor(self.goals, dtype=predicted.dtype, device=predicted.device)
+        weights = torch.as_tensor(self.weights, dtype=predicted.dtype, device=predicted.device)
+        total = trajectory_cost(predicted, goals, weights, self.distance)
+        if self.pick_weight:
+            if self.bounds is None:
+                raise ValueError("an objective with a pick_weight needs the action bounds")
+            low, high = (torch.as_tensor(b, dtype=predicted.dtype, device=predicted.device) for b in self.bounds)
+            before = torch.cat([start.expand(predicted.shape[0], 1, *start.shape), predicted[:, :-1]], dim=1)
+            total = total + self.pick_weight * pick_distances(before, actions, low, high).sum(dim=-1)
+        return total
 
 
 class ForwardModel(Protocol):
@@ -53,11 +69,9 @@ class LearnedModel:
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         device = self.predictor.device
         begin = torch.as_tensor(start.particles, dtype=torch.float32, device=device)
-        goals = torch.as_tensor(objective.goals, dtype=torch.float32, device=device)
-        weights = torch.as_tensor(objective.weights, dtype=torch.float32, device=device)
         acts = torch.as_tensor(actions, dtype=torch.float32, device=device)
         with torch.inference_mode():
-            out = [trajectory_cost(self.predictor.rollout(begin, chunk), goals, weights, objective.distance)
+            out = [objective.cost(begin, self.predictor.rollout(begin, chunk), chunk)
                    for chunk in acts.split(self.predictor.chunk_size)]
         return torch.cat(out).double().cpu().numpy()
 
@@ -72,8 +86,8 @@ class SimulatorModel:
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         predicted = self.predict(start, actions)
-        return trajectory_cost(torch.from_numpy(predicted), torch.from_numpy(objective.goals.astype(np.float64)),
-                               torch.from_numpy(objective.weights.astype(np.float64)), objective.distance).numpy()
+        return objective.cost(torch.from_numpy(np.asarray(start.particles, np.float64)), torch.from_numpy(predicted),
+                              torch.from_numpy(np.asarray(actions, np.float64))).numpy()
 
     def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
         return np.stack([self._rollout(start, seq) for seq in actions])
