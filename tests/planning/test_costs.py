@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from workers.planning.convert import student_goals
-from workers.planning.costs import distances, step_weights, trajectory_cost
+from workers.planning.costs import distances, pick_distances, step_weights, trajectory_cost
+from workers.planning.models import Objective
 
 
 def test_l2_is_the_mean_per_particle_distance():
@@ -42,3 +45,26 @@ def test_student_goals_final_only_or_matched_through_the_teacher_demo():
     np.testing.assert_array_equal(student_goals(teacher, 4, True)[:, 0, 0], [1, 1, 2, 2])
     one_step = teacher[[0, 2]]
     np.testing.assert_array_equal(student_goals(one_step, 3, True)[:, 0, 0], [2, 2, 2])
+
+
+def test_the_pick_term_is_the_distance_from_each_pick_to_the_nearest_particle():
+    before = torch.tensor([[[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], [[2.0, 0.0, 0.0], [3.0, 0.0, 0.0]]]])  # (1, 2, 2, 3)
+    low, high = torch.tensor([-4.0, -4.0, -4.0]), torch.tensor([4.0, 4.0, 4.0])
+    picks = torch.tensor([[0.9, 0.3, 0.0], [2.5, 0.0, 0.0]]) / 4.0  # normalized: world = 4 * u
+    actions = torch.cat([picks, torch.zeros(2, 3)], dim=-1)[None]  # (1, 2, 6)
+    d = pick_distances(before, actions, low, high)
+    torch.testing.assert_close(d, torch.tensor([[math.hypot(0.1, 0.3), 0.5]]))
+
+
+def test_an_objective_adds_the_weighted_pick_term_to_the_goal_distance():
+    start = torch.zeros(2, 3)
+    start[1, 0] = 1.0
+    predicted = start.expand(1, 1, 2, 3).clone()
+    actions = torch.tensor([[[0.5, 0.0, 0.0, 0.0, 0.0, 0.0]]])  # pick at x = 0.5 with bounds [-1, 1]
+    bounds = (np.full(3, -1.0), np.full(3, 1.0))
+    plain = Objective(start.numpy()[None], np.ones(1), "l2")
+    picky = Objective(start.numpy()[None], np.ones(1), "l2", pick_weight=2.0, bounds=bounds)
+    assert plain.cost(start, predicted, actions).item() == 0.0
+    assert picky.cost(start, predicted, actions).item() == pytest.approx(2.0 * 0.5)
+    with pytest.raises(ValueError, match="bounds"):
+        Objective(start.numpy()[None], np.ones(1), "l2", pick_weight=1.0).cost(start, predicted, actions)
