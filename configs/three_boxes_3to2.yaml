@@ -1,8 +1,37 @@
 # ThreeBoxes, 3 -> 2: the same teacher, a student with two pickers (random data, dynamics,
-# conversion and policy in the two-picker morphology).
-extends: three_boxes.yaml
+# conversion and policy in the two-picker morphology). No deploy stage: the Panda has one gripper.
+# The rest is three_boxes.yaml's (not `extends`: an extending file cannot drop a stage).
 name: three_boxes_3to2
 description: MAIL on ThreeBoxes, teacher with 3 pickers, student with 2 (CPU scale)
+seed: 0
+env:
+  task: three_boxes
+  horizon: 3
 stages:
-  random_data: {pickers: 2}
-  dmfd: {pickers: 2}
+  teacher_demos:
+    episodes: 100         # the paper's count: the image policy needs ~100 demos (20 imitate at ~0.5)
+    episodes_per_shard: 50
+  random_data:
+    pickers: 2
+    episodes: 2000
+    episodes_per_shard: 500
+    variant_offset: 1000
+    images: false
+    pick_jitter: 1.2      # box picks around the grasp radius, some just missing: where the planner looks
+  demo1p:
+    episodes: 20
+    episodes_per_shard: 10
+  dynamics:
+    epochs: 200
+  convert:
+    demos_per_shard: 50
+  dmfd:
+    pickers: 2
+    pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
+    env_steps: 600
+    validate_every: 200
+    validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
+    share_conv: false
+    torch_threads: 2         # it runs alone: every other stage before it has finished
+  evaluate:
+    inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

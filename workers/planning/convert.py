@@ -35,6 +35,10 @@ from workers.sim.variants import TaskVariant
 PAPER_BUDGETS: dict[str, tuple[int, int]] = {"dry_cloth": (32_000, 1), "cloth_fold": (15_000, 2),
                                              "three_boxes": (15_000, 2)}
 
+#: Candidate first steps an mpc plan tries in the simulator unless the config says otherwise: on
+#: ThreeBoxes 8 took D_student from 0.80 to 0.90 and 16 did no better.
+MPC_VERIFY_CANDIDATES = 8
+
 
 class PlannerConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -47,10 +51,11 @@ class PlannerConfig(BaseModel):
     iterations: int | None = Field(None, ge=1, description="optimizer iterations per plan; default: the paper's")
     optimizer: OptimizerConfig = Field(default_factory=CEMConfig, description="cem, cmaes, mppi or random")
     cost: CostConfig = Field(default_factory=CostConfig)
-    verify_candidates: int = Field(8, ge=0, description="mpc: try up to this many of the plan's best first "
-                                                        "steps in the true simulator, in the model's order, and "
-                                                        "execute the first whose outcome the model predicted (0: "
-                                                        "execute the best, unchecked, as the reference does)")
+    verify_candidates: int | None = Field(None, ge=0, description="mpc: try up to this many of the plan's best first "
+                                                               "steps in the true simulator and execute one (see "
+                                                               "verify_tolerance); 0: execute the best unchecked, as "
+                                                               "the reference does; default: 8 in mpc, none open loop "
+                                                               "(it executes nothing while planning)")
     verify_tolerance: float = Field(0.0, ge=0, description="a step is as predicted when the mean particle distance "
                                                            "between outcome and prediction is at most this times the "
                                                            "larger of the two motions; 0: try every candidate and "
@@ -61,14 +66,15 @@ class PlannerConfig(BaseModel):
 
     @model_validator(mode="after")
     def _verify_needs_mpc(self) -> PlannerConfig:
-        if self.verify_candidates and self.mode != "mpc" and "verify_candidates" in self.model_fields_set:
+        if self.verify_candidates and self.mode != "mpc":
             raise ValueError("verify_candidates checks executed steps, so it needs mode: mpc")
         return self
 
     @property
     def candidates_to_verify(self) -> int:
-        """verify_candidates in mpc; open loop executes nothing while planning, so nothing is verified."""
-        return self.verify_candidates if self.mode == "mpc" else 0
+        if self.mode != "mpc":
+            return 0
+        return MPC_VERIFY_CANDIDATES if self.verify_candidates is None else self.verify_candidates
 
     def budget_for(self, task: str) -> tuple[int, int]:
         budget, iterations = PAPER_BUDGETS[task]
