@@ -24,7 +24,7 @@ EXPERIMENT = """
     stages:
       # the paper's random picks (every one grasps): the bar below is for that data
       random_data: {episodes: 40, episodes_per_shard: 20, images: false, pick_jitter: 0.0, uniform_pick_fraction: 0.0}
-      dynamics: {epochs: 40, patience: 40, batch_size: 8, throughput_population: 50, torch_threads: 1}
+      dynamics: {epochs: 80, patience: 80, batch_size: 8, throughput_population: 50, torch_threads: 1}
       cloth_data:
         kind: random_data
         env: {task: cloth_fold, cloth: {resolution: 8}}
