@@ -157,18 +157,19 @@ def _verified_step(env: PickPlaceEnv, model: ForwardModel, start: PlanStart, can
     model's mistakes (a grasp it believes in that misses, a drop it believes lands where it
     aims); the true simulator, which mpc executes in anyway, catches them. Returns the action,
     the state it reached, and how many were tried."""
-    predicted = model.predict(start, candidates)[:, 0]
+    predicted = model.predict(start, candidates)[:, 0] if tolerance > 0 else None
     now = np.asarray(start.particles, dtype=np.float64)
     outcomes: list[np.ndarray] = []
-    for k, (action, expected) in enumerate(zip(candidates[:, 0], predicted)):
+    for k, action in enumerate(candidates[:, 0]):
         if k:
             _replay(env, start)
         reached = np.asarray(env.step(action).observation["particles"], dtype=np.float64)
         outcomes.append(reached)
-        mismatch = np.linalg.norm(reached - expected, axis=1).mean()
-        motion = max(np.linalg.norm(reached - now, axis=1).mean(), np.linalg.norm(expected - now, axis=1).mean())
-        if tolerance > 0 and mismatch <= tolerance * motion:
-            return action, reached, k + 1
+        if predicted is not None:
+            mismatch = np.linalg.norm(reached - predicted[k], axis=1).mean()
+            motion = max(np.linalg.norm(reached - now, axis=1).mean(), np.linalg.norm(predicted[k] - now, axis=1).mean())
+            if mismatch <= tolerance * motion:
+                return action, reached, k + 1
     best = int(np.argmin([np.linalg.norm(o - goal, axis=1).mean() for o in outcomes]))
     if best != len(outcomes) - 1:
         _replay(env, start)

@@ -92,7 +92,7 @@ def optimize(cfg: OptimizerConfig, cost: CostFn, horizon: int, action_dim: int, 
 class _Best:
     """The ``keep`` lowest-cost candidates seen over all iterations, best first."""
 
-    def __init__(self, keep: int = 1) -> None:
+    def __init__(self, keep: int) -> None:
         self.keep = keep
         self.ranked: np.ndarray | None = None
         self.ranked_costs = np.empty(0)
