@@ -45,6 +45,18 @@ class EchoDriver:
     def announce(self) -> None:
         self._pub.put(self.state().encode())
 
+    def announce_to(self, ex: PandaExecutor, attempts: int = 50) -> None:
+        """Publish the state until the executor has it: a put before zenoh has matched the
+        executor's subscriber is dropped, as for any publisher."""
+        for _ in range(attempts):
+            self.announce()
+            try:
+                ex.wait_for_driver(timeout_s=0.1)
+                return
+            except DriverTimeout:
+                continue
+        ex.wait_for_driver(timeout_s=0.1)
+
     def _on_command(self, sample) -> None:
         cmd = JointCommand.decode(sample.payload.to_bytes())
         with self._lock:
@@ -111,8 +123,7 @@ def test_a_driver_that_stops_answering_stops_the_executor(bus, planner):
     fake = EchoDriver(driver_side, answer=10)
     try:
         with PandaExecutor(exec_side, _executor_cfg(), planner) as ex:
-            fake.announce()
-            ex.wait_for_driver()
+            fake.announce_to(ex)
             t0 = time.monotonic()
             with pytest.raises(DriverTimeout) as info:
                 ex.execute(PickPlaceAction(pick=(0.5, 0.0, 0.025), place=(0.4, 0.1, 0.025)), index=2)
@@ -139,8 +150,7 @@ def test_a_gripper_that_never_completes_times_out(bus, planner):
     fake = EchoDriver(driver_side, answer=10_000)
     try:
         with PandaExecutor(exec_side, _executor_cfg(gripper_timeout_s=0.3), planner) as ex:
-            fake.announce()
-            ex.wait_for_driver()
+            fake.announce_to(ex)
             with pytest.raises(DriverTimeout) as info:
                 ex.execute(PickPlaceAction(pick=(0.5, 0.0, 0.025), place=(0.4, 0.1, 0.025)), index=0)
             assert info.value.waypoint == OPEN and "gripper command" in str(info.value)
