@@ -235,6 +235,7 @@ class ReplayBuffer:
         self.demo = np.zeros(capacity, bool)
         self.size = 0
         self.cursor = 0
+        self._demo_idx: np.ndarray | None = None  # where the demonstrations are; rebuilt after a change
 
     def add(self, image, state, action, reward: float, next_image, next_state, done: bool, demo: bool = False) -> None:
         i = self.cursor
@@ -242,12 +243,15 @@ class ReplayBuffer:
         self.next_images[i], self.next_states[i], self.dones[i], self.demo[i] = next_image, next_state, float(done), demo
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
+        self._demo_idx = None
 
     def sample(self, batch_size: int, rng: np.random.Generator, device: torch.device, demo_fraction: float = 0.0) -> Batch:
         """Uniform over the filled part, except that ``demo_fraction`` of the batch (rounded) is
         drawn from the demonstration transitions still held, when there are any."""
         n_demo = round(demo_fraction * batch_size)
-        demo_idx = np.flatnonzero(self.demo[: self.size]) if n_demo else np.empty(0, np.int64)
+        if n_demo and self._demo_idx is None:
+            self._demo_idx = np.flatnonzero(self.demo[: self.size])
+        demo_idx = self._demo_idx if n_demo else np.empty(0, np.int64)
         if len(demo_idx) == 0:
             n_demo = 0
         idx = np.concatenate([demo_idx[rng.integers(0, len(demo_idx), n_demo)] if n_demo else np.empty(0, np.int64),
@@ -271,6 +275,7 @@ class ReplayBuffer:
         for name in self.FIELDS:
             getattr(self, name)[:size] = state[name].numpy()
         self.size, self.cursor = size, int(state["cursor"])
+        self._demo_idx = None
 
 
 def episode_states(episode: Episode, key_point_ids: tuple[int, ...]) -> np.ndarray:

@@ -24,7 +24,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from workers.planning.costs import CostConfig, step_weights
-from workers.planning.models import ForwardModel, Objective, PlanStart
+from workers.planning.models import ForwardModel, Objective, PlanStart, replay
 from workers.planning.optimizers import CEMConfig, OptimizerConfig, optimize
 from workers.sim.env import PickPlaceEnv
 from workers.sim.policies.base import noop_action
@@ -158,11 +158,11 @@ def _verified_step(env: PickPlaceEnv, model: ForwardModel, start: PlanStart, can
     aims); the true simulator, which mpc executes in anyway, catches them. Returns the action,
     the state it reached, and how many were tried."""
     predicted = model.predict(start, candidates)[:, 0] if tolerance > 0 else None
-    now = np.asarray(start.particles, dtype=np.float64)
+    now = np.asarray(start.particles, dtype=np.float64) if predicted is not None else None
     outcomes: list[np.ndarray] = []
     for k, action in enumerate(candidates[:, 0]):
         if k:
-            _replay(env, start)
+            replay(env, start)
         reached = np.asarray(env.step(action).observation["particles"], dtype=np.float64)
         outcomes.append(reached)
         if predicted is not None:
@@ -172,16 +172,9 @@ def _verified_step(env: PickPlaceEnv, model: ForwardModel, start: PlanStart, can
                 return action, reached, k + 1
     best = int(np.argmin([np.linalg.norm(o - goal, axis=1).mean() for o in outcomes]))
     if best != len(outcomes) - 1:
-        _replay(env, start)
+        replay(env, start)
         env.step(candidates[best, 0])
     return candidates[best, 0], outcomes[best], len(outcomes)
-
-
-def _replay(env: PickPlaceEnv, start: PlanStart) -> None:
-    """Back to the state the plan started from (MuJoCo is deterministic: reset and redo)."""
-    env.reset(start.variant)
-    for a in start.history:
-        env.step(a)
 
 
 def _shifted(mean: np.ndarray, std: np.ndarray, cfg: PlannerConfig) -> tuple[np.ndarray | None, np.ndarray | None]:

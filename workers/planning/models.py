@@ -28,6 +28,14 @@ class PlanStart:
     history: np.ndarray  # (t, A) the actions executed since
 
 
+def replay(env: PickPlaceEnv, start: PlanStart) -> None:
+    """Put ``env`` in the state a plan starts from: MuJoCo is deterministic, so reset to the
+    episode's variant and redo the actions executed since."""
+    env.reset(start.variant)
+    for a in start.history:
+        env.step(a)
+
+
 @dataclass(frozen=True)
 class Objective:
     goals: np.ndarray  # (H, N, 3) the state wanted after each planned step
@@ -93,7 +101,5 @@ class SimulatorModel:
         return np.stack([self._rollout(start, seq) for seq in actions])
 
     def _rollout(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
-        self.env.reset(start.variant)
-        for a in start.history:
-            self.env.step(a)
+        replay(self.env, start)
         return np.stack([self.env.step(a).observation["particles"] for a in actions])
