@@ -25,6 +25,10 @@ stages:
     epochs: 200
   convert:
     demos_per_shard: 50
+    planner:
+      budget: 30000         # 8 CEM iterations place each box to ~1 cm (2 iterations: ~1.6 cm)
+      iterations: 8
+      cost: {place_height_weight: 0.3}   # set boxes down: one place height for the policy to learn
   dmfd:
     pickers: 2
     pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)

@@ -3,6 +3,8 @@ augmentation, the buffer's pre-fill and the target critics' Polyak update."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -60,6 +62,27 @@ def test_actor_loss_mixes_the_two_terms_with_the_configured_weight():
         assert out["loss"].item() == pytest.approx(((1 - w_e) * out["l_a"] + w_e * out["l_e"]).item(), rel=1e-5)
     sac = small(demos="none", exploration_weight=0.1)
     assert sac.effective_exploration_weight == 1.0 and sac.demo_weights == {}
+
+
+def test_actions_on_a_bound_are_read_just_inside_it_so_their_gradient_stays_bounded():
+    torch.manual_seed(0)
+    images, states = _batch()
+    inside = torch.full((4, 6), 0.5)
+    on_bound = inside.clone()
+    on_bound[:, 5] = -1.0  # a planner's clip: the place height on the floor
+    grads = {}
+    for edge in (1e-6, 1e-2):
+        cfg = small(exploration_weight=0.0, action_edge=edge)
+        torch.manual_seed(1)
+        actor, critic = Actor(cfg.policy_config()), TwinCritic(cfg, 12, 6).requires_grad_(False)
+        features = critic.encoder(images)
+        for name, actions in (("inside", inside), ("bound", on_bound)):
+            actor.zero_grad()
+            actor_losses(actor, critic, actor.encoder.convs(images), features, states, actions, cfg)["loss"].backward()
+            grads[edge, name] = torch.cat([p.grad.flatten() for p in actor.parameters() if p.grad is not None]).norm()
+    # one target on the bound multiplies the gradient far less when it is read 1e-2 inside
+    assert grads[1e-2, "bound"] / grads[1e-2, "inside"] < 0.5 * grads[1e-6, "bound"] / grads[1e-6, "inside"]
+    assert atanh(torch.tensor([-1.0]), 1e-2).item() == pytest.approx(-math.atanh(1 - 1e-2))
 
 
 def test_a_buffer_action_that_beats_the_policy_gets_more_weight_and_more_likelihood():

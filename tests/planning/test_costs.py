@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from workers.planning.convert import student_goals
-from workers.planning.costs import distances, pick_distances, step_weights, trajectory_cost
+from workers.planning.costs import distances, pick_distances, place_heights, step_weights, trajectory_cost
 from workers.planning.models import Objective
 
 
@@ -68,3 +68,18 @@ def test_an_objective_adds_the_weighted_pick_term_to_the_goal_distance():
     assert picky.cost(start, predicted, actions).item() == pytest.approx(2.0 * 0.5)
     with pytest.raises(ValueError, match="bounds"):
         Objective(start.numpy()[None], np.ones(1), "l2", pick_weight=1.0).cost(start, predicted, actions)
+
+
+def test_the_place_term_is_the_mean_place_height_above_the_floor_and_prefers_setting_down():
+    low, high = torch.tensor([0.0, 0.0, 0.0]), torch.tensor([1.0, 1.0, 0.2])
+    # two pickers; places at normalized z -1 (the floor) and 0 (0.1 m), then 1 (0.2 m) and 3 (clipped to 1)
+    actions = torch.tensor([[[0.0] * 6 + [0.0, 0.0, -1.0, 0.0, 0.0, 0.0],
+                             [0.0] * 6 + [0.0, 0.0, 1.0, 0.0, 0.0, 3.0]]])  # (1, 2, 12)
+    torch.testing.assert_close(place_heights(actions, low, high), torch.tensor([[0.05, 0.2]]))
+    start = torch.zeros(1, 3)
+    predicted = start.expand(2, 1, 1, 3).clone()
+    drops = torch.tensor([[[0.0, 0.0, 0.0, 0.0, 0.0, -1.0]], [[0.0, 0.0, 0.0, 0.0, 0.0, 0.5]]])
+    objective = Objective(start.numpy()[None], np.ones(1), "l2", bounds=(low.numpy(), high.numpy()),
+                          place_height_weight=1.0)
+    costs = objective.cost(start, predicted, drops)
+    torch.testing.assert_close(costs, torch.tensor([0.0, 0.15]))

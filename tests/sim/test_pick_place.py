@@ -46,6 +46,27 @@ def test_box_lands_near_the_place_point(make_small_env):
     assert np.allclose(after[[0, 2]], boxes[[0, 2]], atol=1e-3)  # the others stay
 
 
+def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_env):
+    for task in ("three_boxes", "cloth_fold"):
+        env = make_small_env(task, num_pickers=2)
+        variant = env.sampler(0)
+        env.reset(variant)
+        objects = env.task.grasp_candidates(env.physics)[0]
+        near = objects[0] + np.array([0.01, -0.01, 0.02])  # inside the grasp sphere of objects[0]
+        nowhere = env.action_space.high  # nothing within reach: left as it is
+        places = np.stack([objects[0] + np.array([0.0, 0.05, 0.0]), nowhere * 0.9])
+        action = env.action_space.encode(np.stack([near, nowhere]), places)
+        snapped = env.snap_picks(action)
+        picks, snapped_places = env.action_space.decode(snapped)
+        np.testing.assert_allclose(picks, [objects[0], nowhere], atol=1e-12)
+        np.testing.assert_allclose(snapped_places, places, atol=1e-12)
+        outcomes = []
+        for a in (action, snapped):
+            env.reset(variant)
+            outcomes.append(env.step(a).observation["particles"])
+        np.testing.assert_array_equal(outcomes[0], outcomes[1])
+
+
 def test_picker_grasping_nothing_changes_nothing(make_small_env):
     for task in ("cloth_fold", "three_boxes"):
         env = make_small_env(task, num_pickers=2)

@@ -93,6 +93,10 @@ class DMfDConfig(StageConfig):
     exploration_weight: float = Field(0.1, ge=0, le=1, description="w_E: actor loss (1 - w_E) L_A + w_E L_E")
     entropy_coef: float = Field(0.5, ge=0, description="alpha of L_E = alpha log pi(a~|o) - Q(s, a~), and of the "
                                                        "critic target's entropy bonus")
+    action_edge: float = Field(1e-2, gt=0, lt=1, description="L_A reads buffer actions as at most 1 - this from "
+                                                            "the bounds: a planner clips many demo actions onto a "
+                                                            "bound, whose pre-tanh value (+-7 at 1e-6) would swamp "
+                                                            "every other target's gradient")
     advantage_temperature: float = Field(2.0, gt=0, description="lambda: L_A weights = batch softmax(A / lambda)")
     gamma: float = Field(0.99, ge=0, le=1, description="discount (the reference code: 0.99; its paper's table: 0.9)")
     reward: Literal["normalized_performance", "performance"] = Field(
@@ -328,7 +332,7 @@ def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_fe
     with torch.no_grad():
         q_buffer = torch.min(*critic(critic_features, states, actions))
         weights = advantage_weights(q_buffer, q_sampled.detach(), cfg.advantage_temperature)
-    log_pi_buffer = tanh_log_prob(dist, atanh(actions))
+    log_pi_buffer = tanh_log_prob(dist, atanh(actions, cfg.action_edge))
     l_a = -(weights * log_pi_buffer).sum()
     l_e = (cfg.entropy_coef * log_pi_sampled - q_sampled).mean()
     w_e = cfg.effective_exploration_weight

@@ -15,7 +15,8 @@ flattened positions go straight into the LSTM).
 Three output heads: ``dense`` is the reference's (Linear to all 3N outputs, LayerNorm, tanh, a
 learned scale); ``particle`` asks once per particle (its position and distance to the pick
 point, with the step's recurrent output and action) through a small shared MLP; ``carry`` is
-``particle`` plus each particle's learned share of the pick-to-place offset, so a rigid carry
+``particle`` plus each particle's learned share of the offset from what the picker grasps (the
+particle nearest its pick point: the picker snaps onto it) to the place point, so a rigid carry
 is exactly representable and the network learns the departures from it. ``carry`` has the
 lowest held-out l2 error of the three on every task we ran, and ``dense`` fails on ThreeBoxes.
 """
@@ -117,7 +118,7 @@ class ParticleHead(nn.Module):
     displacement field is not squeezed through one linear map of a small hidden vector.
 
     With ``carry``, it also gives each particle its share (per picker and axis, in [0, 1]) of
-    the pick-to-place offset; the caller adds that share of the offset to the free residual, so
+    the offset from the grasped particle to the place point; the caller adds that share of the offset to the free residual, so
     carrying a patch rigidly is something the model can say exactly, and what it learns is how
     the world departs from that."""
 
@@ -126,7 +127,7 @@ class ParticleHead(nn.Module):
         width = cfg.head_hidden
         self.num_pickers = cfg.num_pickers
         self.carry = carry
-        self.particle_in = nn.Linear(3 + cfg.num_pickers, width)
+        self.particle_in = nn.Linear(3 + 2 * cfg.num_pickers, width)
         self.context_in = nn.Linear(context_dim, width, bias=False)
         layers: list[nn.Module] = [nn.LeakyReLU(inplace=True)]  # in place: P x N x width is the largest tensor
         for _ in range(cfg.head_layers - 1):
@@ -134,11 +135,13 @@ class ParticleHead(nn.Module):
         #: residual (3) and, with carry, shares (3k) from one layer: a 3-wide matmul is slow
         self.body = nn.Sequential(*layers, nn.Linear(width, 3 + (3 * cfg.num_pickers if carry else 0)))
 
-    def forward(self, rel: torch.Tensor, pick_distance: torch.Tensor,
+    def forward(self, rel: torch.Tensor, grasp: torch.Tensor,
                 context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """(B, T, N, 3), (B, T, N, k), (B, T, C) -> the residual (B, T, N, 3) in [-1, 1] and,
-        with ``carry``, the shares (B, T, N, k, 3)."""
-        x = self.particle_in(torch.cat([rel, pick_distance], dim=-1)) + self.context_in(context).unsqueeze(-2)
+        """(B, T, N, 3) positions, (B, T, N, 2k) grasp features (per picker: the distance to its
+        pick point, and how much farther that is than the nearest particle's: 0 for the one it
+        would grasp), (B, T, C) context -> the residual (B, T, N, 3) in [-1, 1] and, with
+        ``carry``, the shares (B, T, N, k, 3)."""
+        x = self.particle_in(torch.cat([rel, grasp], dim=-1)) + self.context_in(context).unsqueeze(-2)
         out = self.body(x)
         residual = torch.tanh(out[..., :3])
         share = torch.sigmoid(out[..., 3:]).unflatten(-1, (self.num_pickers, 3)) if self.carry else None
@@ -209,10 +212,15 @@ class DynamicsModel(nn.Module):
         k = self.cfg.num_pickers
         picks, places = points[..., :k, :], points[..., k:, :]
         pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
-        residual, share = self.head(enc.rel, pick_distance, torch.cat([y, action], dim=-1))
+        nearest = pick_distance.min(dim=-2, keepdim=True)  # (B, T, 1, k): what each picker would grasp
+        grasp = torch.cat([pick_distance, pick_distance - nearest.values], dim=-1)
+        residual, share = self.head(enc.rel, grasp, torch.cat([y, action], dim=-1))
         delta = residual * self.output_scale
         if share is not None:
-            offset = (places - picks) * self.cfg.position_scale  # (B, T, k, 3) metres
+            # A picker snaps onto what it grasps, so a carried object moves by the place point
+            # minus the grasped particle's position, not minus the pick point.
+            grasped = torch.take_along_dim(enc.rel, nearest.indices.squeeze(-2).unsqueeze(-1), dim=-2)
+            offset = (places - grasped) * self.cfg.position_scale  # (B, T, k, 3) metres
             delta = delta + (share * offset.unsqueeze(-3)).sum(dim=-2)
         return delta, state
 

@@ -29,6 +29,11 @@ class CostConfig(BaseModel):
                                                       "to the nearest particle of the state it acts on, summed over "
                                                       "steps, averaged over pickers: of plans the model scores alike, "
                                                       "the one that picks on the object (0: the reference's cost)")
+    place_height_weight: float = Field(0.0, ge=0, description="adds this times the height (m) of each planned place "
+                                                              "point above the action space's floor, summed over "
+                                                              "steps, averaged over pickers: of plans the model "
+                                                              "scores alike, the one that sets the object down "
+                                                              "instead of dropping it from wherever it sampled")
 
 
 def step_weights(steps: Steps, horizon: int) -> np.ndarray:
@@ -60,3 +65,11 @@ def pick_distances(before: torch.Tensor, actions: torch.Tensor, low: torch.Tenso
     picks = actions[..., : 3 * k].clamp(-1.0, 1.0).reshape(p * h, k, 3)
     world = low + (picks + 1.0) * 0.5 * (high - low)
     return torch.cdist(world, before.reshape(p * h, *before.shape[2:])).min(dim=-1).values.mean(dim=-1).reshape(p, h)
+
+
+def place_heights(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """Normalized actions (P, H, 6k) -> (P, H): the mean over pickers of the place point's height
+    above the action space's floor ``low[2]`` (clipped as the simulator clips)."""
+    k = actions.shape[-1] // 6
+    z = actions[..., 3 * k:].clamp(-1.0, 1.0).unflatten(-1, (k, 3))[..., 2]
+    return ((z + 1.0) * 0.5 * (high[2] - low[2])).mean(dim=-1)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from workers.models.predictor import DynamicsPredictor
-from workers.planning.costs import Distance, pick_distances, trajectory_cost
+from workers.planning.costs import Distance, pick_distances, place_heights, trajectory_cost
 from workers.sim.env import PickPlaceEnv
 from workers.sim.variants import TaskVariant
 
@@ -42,7 +42,8 @@ class Objective:
     weights: np.ndarray  # (H,) how much each step's distance counts
     distance: Distance
     pick_weight: float = 0.0  # times the summed distance of the picks to the object (CostConfig.pick_weight)
-    bounds: tuple[np.ndarray, np.ndarray] | None = None  # the action space's (low, high): needed by pick_weight
+    bounds: tuple[np.ndarray, np.ndarray] | None = None  # the action space's (low, high): needed by both weights
+    place_height_weight: float = 0.0  # times the summed place heights (CostConfig.place_height_weight)
 
     def cost(self, start: torch.Tensor, predicted: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Start state (N, 3), predicted states (P, H, N, 3) and their actions (P, H, A), all on one
@@ -50,12 +51,16 @@ class Objective:
         goals = torch.as_tensor(self.goals, dtype=predicted.dtype, device=predicted.device)
         weights = torch.as_tensor(self.weights, dtype=predicted.dtype, device=predicted.device)
         total = trajectory_cost(predicted, goals, weights, self.distance)
+        if not (self.pick_weight or self.place_height_weight):
+            return total
+        if self.bounds is None:
+            raise ValueError("an objective with a pick_weight or place_height_weight needs the action bounds")
+        low, high = (torch.as_tensor(b, dtype=predicted.dtype, device=predicted.device) for b in self.bounds)
         if self.pick_weight:
-            if self.bounds is None:
-                raise ValueError("an objective with a pick_weight needs the action bounds")
-            low, high = (torch.as_tensor(b, dtype=predicted.dtype, device=predicted.device) for b in self.bounds)
             before = torch.cat([start.expand(predicted.shape[0], 1, *start.shape), predicted[:, :-1]], dim=1)
             total = total + self.pick_weight * pick_distances(before, actions, low, high).sum(dim=-1)
+        if self.place_height_weight:
+            total = total + self.place_height_weight * place_heights(actions, low, high).sum(dim=-1)
         return total
 
 

@@ -71,6 +71,10 @@ class PickPlaceEnv(dm_env.Environment):
     def action_spec(self) -> specs.BoundedArray:
         return self.task.action_spec(self.physics)
 
+    def snap_picks(self, action) -> np.ndarray:
+        """``action`` with its picks on what they grasp from the current state (same outcome)."""
+        return self.task.snap_picks(action, self.physics)
+
     def observation_spec(self) -> collections.OrderedDict:
         out = collections.OrderedDict()
         for key, value in self.task.get_observation(self.physics).items():

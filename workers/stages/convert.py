@@ -55,6 +55,9 @@ class ConvertConfig(StageConfig):
                                                    "exceeds this")
     demos: int | None = Field(None, ge=1, description="convert the first this many teacher demos (default: all)")
     demos_per_shard: int = Field(5, ge=1, description="demos per job; shards run on several workers at once")
+    snap_picks: bool = Field(True, description="D_student's pick points are moved onto what they grasp (the "
+                                               "pickers snap there anyway: the same outcome), so a policy learns "
+                                               "where to pick, not the planner's sampling noise around it")
     images: bool = Field(True, description="log the camera image of every state")
     step_seconds: float = Field(1.0, gt=0, description="log time between states in the MCAP files")
     seed: int = Field(0, description="seeds the optimizers, with the experiment seed and the demo index")
@@ -205,6 +208,8 @@ class _Logs:
         ts = env.reset(variant)
         observations, steps = [ts.observation], []
         for action in conversion.actions:
+            if self.c.snap_picks:
+                action = env.snap_picks(action)
             ts = env.step(action)
             steps.append(dict(action=action, reward=float(ts.reward), performance=env.performance(),
                               normalized_performance=env.normalized_performance()))

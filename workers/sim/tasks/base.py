@@ -17,7 +17,7 @@ from dm_env import specs
 from workers.sim.action_space import PickPlaceActionSpace
 from workers.sim.metrics import normalized_performance
 from workers.sim.physics import SimPhysics
-from workers.sim.pickers import PickAndPlace, PickPlaceResult
+from workers.sim.pickers import PickAndPlace, PickPlaceResult, choose_grasps
 from workers.sim.variants import TaskVariant, default_variant
 
 
@@ -90,6 +90,18 @@ class PickPlaceTask(control.Task):
     def before_step(self, action, physics: SimPhysics) -> None:
         picks, places = self.action_space.decode(action)
         self.last_result = self.pick_and_place(physics, picks, places)
+
+    def snap_picks(self, action, physics: SimPhysics) -> np.ndarray:
+        """The same action with every pick point moved onto the particle or box it would grasp
+        from the current state. The pickers snap onto what they grasp anyway, so the outcome is
+        the same; a dataset of snapped actions says where to pick without the noise of whichever
+        point in the grasp sphere a planner happened to sample."""
+        picks, places = self.action_space.decode(action)
+        positions, _ = self.grasp_candidates(physics)
+        for i, g in enumerate(choose_grasps(positions, picks, self.pick_and_place.cfg.grasp_radius)):
+            if g is not None and self.action_space.contains(positions[g]):
+                picks[i] = positions[g]
+        return self.action_space.encode(picks, places)
 
     def action_spec(self, physics: SimPhysics) -> specs.BoundedArray:
         return self.action_space.spec()
