@@ -118,9 +118,9 @@ class ParticleHead(nn.Module):
     displacement field is not squeezed through one linear map of a small hidden vector.
 
     With ``carry``, it also gives each particle its share (per picker and axis, in [0, 1]) of
-    the offset from the grasped particle to the place point; the caller adds that share of the offset to the free residual, so
-    carrying a patch rigidly is something the model can say exactly, and what it learns is how
-    the world departs from that."""
+    the offset from the grasped particle to the place point; the caller adds that share of the
+    offset to the free residual, so carrying a patch rigidly is something the model can say
+    exactly, and what it learns is how the world departs from that."""
 
     def __init__(self, cfg: ModelConfig, context_dim: int, carry: bool):
         super().__init__()
