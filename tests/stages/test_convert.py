@@ -58,10 +58,9 @@ def test_convert_shards_resimulates_logs_every_attempt_and_keeps_the_good_ones(t
             env.step(action.astype(np.float64))
         assert env.normalized_performance() == pytest.approx(a.final_normalized_performance, abs=1e-4)
     # every pick that grasps a box lies on it (snap_picks): the planner's sampling noise is gone
-    low, high = np.array([0.25, -0.15, 0.0]), np.array([0.8, 0.15, 0.2])  # ThreeBoxes' default action bounds
     for e in attempts:
         for t, action in enumerate(e.actions):
-            pick = low + (np.clip(action[:3], -1, 1) + 1) * 0.5 * (high - low)
+            pick = env.action_space.decode(action.astype(np.float64))[0][0]
             nearest = np.linalg.norm(e.objects[t] - pick, axis=1).min()
             assert nearest < 1e-5 or nearest > 0.05, (e.index, t, nearest)
 

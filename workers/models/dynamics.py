@@ -13,8 +13,9 @@ The architecture choices are the paper's ablation: ``cnn_lstm`` (the paper's mod
 flattened positions go straight into the LSTM).
 
 Three output heads: ``dense`` is the reference's (Linear to all 3N outputs, LayerNorm, tanh, a
-learned scale); ``particle`` asks once per particle (its position and distance to the pick
-point, with the step's recurrent output and action) through a small shared MLP; ``carry`` is
+learned scale); ``particle`` asks once per particle (its position, its distance to the pick
+point and whether it is the particle nearest it, with the step's recurrent output and action)
+through a small shared MLP; ``carry`` is
 ``particle`` plus each particle's learned share of the offset from what the picker grasps (the
 particle nearest its pick point: the picker snaps onto it) to the place point, so a rigid carry
 is exactly representable and the network learns the departures from it. ``carry`` has the

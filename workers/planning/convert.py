@@ -129,8 +129,8 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
             mean, std = mean[:steps], std[:steps]
         start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))
         objective = Objective(goals[t:t + steps], step_weights(cfg.cost.steps, steps), cfg.cost.distance,
-                              cfg.cost.pick_weight, (env.action_space.low, env.action_space.high),
-                              cfg.cost.place_height_weight)
+                              pick_weight=cfg.cost.pick_weight, place_height_weight=cfg.cost.place_height_weight,
+                              bounds=(env.action_space.low, env.action_space.high))
         plan = optimize(cfg.optimizer, lambda a: model.costs(start, a, objective), steps, action_dim, population,
                         iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify))
         result.evaluations += plan.evaluations

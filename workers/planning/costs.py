@@ -61,15 +61,20 @@ def pick_distances(before: torch.Tensor, actions: torch.Tensor, low: torch.Tenso
     over pickers of the distance from the pick point (decoded into the task frame by the action
     bounds ``low``/``high``, clipped as the simulator clips) to the nearest particle."""
     p, h = actions.shape[:2]
-    k = actions.shape[-1] // 6
-    picks = actions[..., : 3 * k].clamp(-1.0, 1.0).reshape(p * h, k, 3)
-    world = low + (picks + 1.0) * 0.5 * (high - low)
-    return torch.cdist(world, before.reshape(p * h, *before.shape[2:])).min(dim=-1).values.mean(dim=-1).reshape(p, h)
+    picks, _ = action_points(actions, low, high)
+    return torch.cdist(picks.flatten(0, 1), before.flatten(0, 1)).min(dim=-1).values.mean(dim=-1).reshape(p, h)
 
 
 def place_heights(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
     """Normalized actions (P, H, 6k) -> (P, H): the mean over pickers of the place point's height
     above the action space's floor ``low[2]`` (clipped as the simulator clips)."""
+    _, places = action_points(actions, low, high)
+    return (places[..., 2] - low[2]).mean(dim=-1)
+
+
+def action_points(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normalized actions (..., 6k) -> task-frame pick and place points, (..., k, 3) each, clipped
+    to the bounds as the simulator clips them."""
     k = actions.shape[-1] // 6
-    z = actions[..., 3 * k:].clamp(-1.0, 1.0).unflatten(-1, (k, 3))[..., 2]
-    return ((z + 1.0) * 0.5 * (high[2] - low[2])).mean(dim=-1)
+    world = low + (actions.clamp(-1.0, 1.0).unflatten(-1, (2 * k, 3)) + 1.0) * 0.5 * (high - low)
+    return world[..., :k, :], world[..., k:, :]

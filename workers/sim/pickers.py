@@ -96,18 +96,13 @@ class PickAndPlace:
         k = physics.num_pickers
         assert picks.shape == (k, 3) and places.shape == (k, 3), (picks.shape, places.shape, k)
 
-        positions, bodies = self.graspables.grasp_candidates(physics)
-        grasped = choose_grasps(positions, picks, self.cfg.grasp_radius)
+        grasped, starts, bodies = self.grasps(physics, picks)
         held = np.array([g is not None for g in grasped])
         if not held.any():
             physics.set_picker_positions(places)
             mujoco.mj_forward(physics.m, physics.d)
             return PickPlaceResult(tuple(grasped), 0, 0)
 
-        starts = picks.copy()
-        for i, g in enumerate(grasped):
-            if g is not None:
-                starts[i] = positions[g]
         physics.set_picker_positions(starts)
         for i, g in enumerate(grasped):
             if g is not None:
@@ -128,6 +123,18 @@ class PickAndPlace:
         settle = self._settle(physics)
         mujoco.mj_forward(physics.m, physics.d)
         return PickPlaceResult(tuple(grasped), moving, settle)
+
+    def grasps(self, physics: SimPhysics, picks: np.ndarray) -> tuple[list[int | None], np.ndarray, np.ndarray]:
+        """What each pick point (k, 3) would grasp from the current state: per picker the index
+        into the grasp candidates (None: nothing), where the picker starts its lift (on the
+        grasped body's origin, else the pick point), and the candidates' body ids."""
+        positions, bodies = self.graspables.grasp_candidates(physics)
+        grasped = choose_grasps(positions, picks, self.cfg.grasp_radius)
+        starts = np.array(picks, dtype=float, copy=True)
+        for i, g in enumerate(grasped):
+            if g is not None:
+                starts[i] = positions[g]
+        return grasped, starts, bodies
 
     def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray) -> int:
         """Move every picker from a to b in the same time, set by the longest loaded path."""

@@ -17,7 +17,7 @@ from dm_env import specs
 from workers.sim.action_space import PickPlaceActionSpace
 from workers.sim.metrics import normalized_performance
 from workers.sim.physics import SimPhysics
-from workers.sim.pickers import PickAndPlace, PickPlaceResult, choose_grasps
+from workers.sim.pickers import PickAndPlace, PickPlaceResult
 from workers.sim.variants import TaskVariant, default_variant
 
 
@@ -97,11 +97,9 @@ class PickPlaceTask(control.Task):
         the same; a dataset of snapped actions says where to pick without the noise of whichever
         point in the grasp sphere a planner happened to sample."""
         picks, places = self.action_space.decode(action)
-        positions, _ = self.grasp_candidates(physics)
-        for i, g in enumerate(choose_grasps(positions, picks, self.pick_and_place.cfg.grasp_radius)):
-            if g is not None and self.action_space.contains(positions[g]):
-                picks[i] = positions[g]
-        return self.action_space.encode(picks, places)
+        _, starts, _ = self.pick_and_place.grasps(physics, picks)
+        inside = self.action_space.contains(starts)  # a point the action space cannot say stays as it was
+        return self.action_space.encode(np.where(inside[:, None], starts, picks), places)
 
     def action_spec(self, physics: SimPhysics) -> specs.BoundedArray:
         return self.action_space.spec()
