@@ -33,6 +33,7 @@ stages:
     validate_every: 200
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
+    actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see README)
     torch_threads: 2         # it runs alone: every other stage before it has finished
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

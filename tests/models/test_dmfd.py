@@ -15,7 +15,7 @@ from workers.models.dmfd import (
     Agent, DMfDConfig, Dims, ReplayBuffer, TwinCritic, actor_losses, advantage_weights, episode_states, polyak_update,
     prefill, random_shift,
 )
-from workers.models.image_policy import Actor, ImagePolicy, images_to_tensor, tanh_log_prob, atanh
+from workers.models.image_policy import Actor, ImagePolicy, SquashedMixture, images_to_tensor, atanh
 from workers.sim import default_task_config, make_env
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Shard
@@ -111,7 +111,7 @@ def test_a_buffer_action_that_beats_the_policy_gets_more_weight_and_more_likelih
 
     def log_likelihoods() -> torch.Tensor:
         with torch.no_grad():
-            return tanh_log_prob(actor.distribution(image), atanh(actions))
+            return actor(image).log_prob(atanh(actions))
 
     before = log_likelihoods()
     out = actor_losses(actor, critic, actor.encoder.convs(image), features, states, actions, cfg)
@@ -122,6 +122,44 @@ def test_a_buffer_action_that_beats_the_policy_gets_more_weight_and_more_likelih
     optimizer.step()
     after = log_likelihoods()
     assert after[0] > before[0] and after[0] - before[0] > after[1] - before[1]
+
+
+def test_the_squashed_mixture_density_is_the_weighted_gaussians_through_tanh():
+    g = torch.Generator().manual_seed(0)
+    means, log_std = torch.randn(3, 2, 4, generator=g), torch.randn(2, 4, generator=g) * 0.3
+    logits, u = torch.randn(3, 2, generator=g), torch.randn(3, 4, generator=g)
+    jacobian = torch.log(1 - torch.tanh(u) ** 2).sum(-1)
+
+    def gaussian(k: int) -> torch.Tensor:
+        return torch.distributions.Normal(means[:, k], log_std[k].exp()).log_prob(u).sum(-1)
+
+    single = SquashedMixture(torch.zeros(3, 1), means[:, :1], log_std[:1])
+    assert torch.allclose(single.log_prob(u), gaussian(0) - jacobian, atol=1e-5)
+    w = torch.softmax(logits, -1)
+    expected = torch.log(w[:, 0] * gaussian(0).exp() + w[:, 1] * gaussian(1).exp()) - jacobian
+    assert torch.allclose(SquashedMixture(logits, means, log_std).log_prob(u), expected, atol=1e-5)
+    mixture = SquashedMixture(torch.tensor([[0.0, 5.0]]).expand(3, -1), means, log_std)
+    assert torch.equal(mixture.mode(), means[:, 1])
+
+
+def test_a_mixture_policy_keeps_two_demonstrated_actions_apart_where_one_gaussian_averages_them():
+    """One image, two equally good demonstrated actions (pick x at +0.8 or -0.8): the single
+    Gaussian's deterministic action falls between them, the two-component mixture's on one."""
+    pixels = np.random.default_rng(0).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    image = images_to_tensor(pixels[None]).expand(2, -1, -1, -1)
+    actions = torch.tensor([[0.8] + [0.0] * 5, [-0.8] + [0.0] * 5])
+    picked = {}
+    for components in (1, 2):
+        torch.manual_seed(0)
+        actor = Actor(small(actor={**SMALL["actor"], "components": components}).policy_config())
+        optimizer = torch.optim.Adam(actor.parameters(), lr=3e-3)
+        for _ in range(400):
+            optimizer.zero_grad()
+            (-actor(image).log_prob(atanh(actions))).mean().backward()
+            optimizer.step()
+        picked[components] = ImagePolicy(actor).act(pixels)[0]
+    assert abs(picked[1]) < 0.3
+    assert abs(abs(picked[2]) - 0.8) < 0.1
 
 
 def test_augmentation_crops_the_replicate_padded_image_at_seeded_random_offsets():

@@ -46,7 +46,6 @@ from torch import nn
 
 from workers.models.image_policy import (
     Actor, ActorConfig, EncoderConfig, ImageEncoder, ImagePolicy, PolicyConfig, atanh, images_to_tensor, mlp,
-    tanh_log_prob,
 )
 from workers.sim import ThreeBoxesConfig
 from workers.sim.variants import TaskVariant
@@ -324,15 +323,15 @@ def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_fe
     """L_A (advantage-weighted log-likelihood of the buffer actions), L_E (alpha log pi - Q of a
     reparameterized policy sample) and their mix, from the (detached) conv output of the images.
     The critic's weights must not require grad."""
-    dist = actor.distribution_from_conv(conv)
+    dist = actor.from_conv(conv)
     pre_tanh = dist.rsample()
     sampled = torch.tanh(pre_tanh)
-    log_pi_sampled = tanh_log_prob(dist, pre_tanh)
+    log_pi_sampled = dist.log_prob(pre_tanh)
     q_sampled = torch.min(*critic(critic_features, states, sampled))
     with torch.no_grad():
         q_buffer = torch.min(*critic(critic_features, states, actions))
         weights = advantage_weights(q_buffer, q_sampled.detach(), cfg.advantage_temperature)
-    log_pi_buffer = tanh_log_prob(dist, atanh(actions, cfg.action_edge))
+    log_pi_buffer = dist.log_prob(atanh(actions, cfg.action_edge))
     l_a = -(weights * log_pi_buffer).sum()
     l_e = (cfg.entropy_coef * log_pi_sampled - q_sampled).mean()
     w_e = cfg.effective_exploration_weight
@@ -345,10 +344,10 @@ def critic_loss(actor: Actor, critic: TwinCritic, target: TwinCritic, batch: Bat
     """Soft Bellman error of both critics, from the critic's conv output of the (augmented)
     images and, without gradient, of the next images; returns it and the critic features."""
     with torch.no_grad():
-        dist = actor.distribution_from_conv(next_conv)
-        pre_tanh = dist.sample()
+        dist = actor.from_conv(next_conv)
+        pre_tanh = dist.rsample()
         next_q = torch.min(*target(target.encoder(next_images), batch.next_states, torch.tanh(pre_tanh)))
-        soft = next_q - cfg.entropy_coef * tanh_log_prob(dist, pre_tanh)
+        soft = next_q - cfg.entropy_coef * dist.log_prob(pre_tanh)
         y = batch.rewards + cfg.gamma * (1.0 - batch.dones) * soft
     features = critic.encoder.head(conv)
     q1, q2 = critic(features, batch.states, batch.actions)
@@ -410,9 +409,8 @@ class Agent:
     def explore(self, images: np.ndarray) -> np.ndarray:
         """Stochastic actions for exploration: tanh of a sample of the policy."""
         with torch.no_grad():
-            dist = self.actor.distribution(images_to_tensor(images, self.device))
-            noise = torch.randn(dist.mean.shape, generator=self.sample_gen, device=self.device)
-            return torch.tanh(dist.mean + dist.stddev * noise).cpu().numpy().astype(np.float64)
+            dist = self.actor(images_to_tensor(images, self.device))
+            return torch.tanh(dist.rsample(self.sample_gen)).cpu().numpy().astype(np.float64)
 
     def policy(self) -> ImagePolicy:
         """The current actor as the deterministic policy (a copy: training goes on)."""

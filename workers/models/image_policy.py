@@ -5,6 +5,12 @@ then stride-1 convs, leaky ReLU) flattened into a Linear -> LayerNorm -> tanh fe
 an MLP actor whose mean goes through tanh, with a state-independent log standard deviation. The
 critics (in `workers.models.dmfd`) reuse `ImageEncoder` and `mlp`.
 
+Beyond the reference, the actor can be a mixture of such Gaussians (`ActorConfig.components`):
+a converted dataset often holds two different good actions for nearly the same image (which of
+two boxes equally far from their goals to move first), and one Gaussian fitted to both lands
+between them, on neither box. A mixture keeps each as a component; acting takes the mean of the
+most probable one.
+
 `ImagePolicy` is the stable interface for the evaluate and deploy stages: ``ImagePolicy.load(dir)``
 reads ``policy.pt`` (a state dict, ``torch.load(..., weights_only=True)``) and ``policy.json``
 (the `PolicyConfig` that rebuilds the network); ``act`` is deterministic (tanh of the mean) and
@@ -13,6 +19,7 @@ never augments the image.
 
 from __future__ import annotations
 
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -49,6 +56,9 @@ class ActorConfig(_Frozen):
     log_std_min: float = Field(-6.0, description="the learned log std is clamped to [log_std_min, log_std_max]")
     log_std_max: float = Field(0.0)
     init_log_std: float = Field(-1.0, description="starting log std (exploration noise before any update)")
+    components: int = Field(
+        1, ge=1, description="Gaussian mixture components of the policy (1: the reference's single Gaussian); "
+                             "more keep distinct good actions for one image apart instead of averaging them")
 
     @model_validator(mode="after")
     def _ordered(self) -> ActorConfig:
@@ -110,42 +120,71 @@ class ImageEncoder(nn.Module):
         return self.head(self.convs(x))
 
 
+class SquashedMixture:
+    """A mixture of diagonal Gaussians over pre-tanh actions u; the action is tanh(u). One
+    component is the reference's squashed Gaussian."""
+
+    def __init__(self, logits: torch.Tensor, means: torch.Tensor, log_std: torch.Tensor):
+        self.logits = logits  # (B, K)
+        self.means = means  # (B, K, A)
+        self.log_std = log_std  # (K, A)
+
+    @property
+    def components(self) -> int:
+        return self.means.shape[1]
+
+    def log_prob(self, pre_tanh: torch.Tensor) -> torch.Tensor:
+        """log pi(a) of a = tanh(u), (B, A) -> (B,). The change of variables subtracts
+        log(1 - tanh(u)^2), written stably as 2 (log 2 - u - softplus(-2u))."""
+        z = (pre_tanh[:, None, :] - self.means) * torch.exp(-self.log_std)
+        per_component = (-0.5 * z.square() - self.log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_mixture = torch.logsumexp(torch.log_softmax(self.logits, -1) + per_component, -1)
+        correction = 2.0 * (math.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
+        return log_mixture - correction.sum(-1)
+
+    def rsample(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A pre-tanh sample (B, A), reparameterized within the component drawn for each row (the
+        draw itself carries no gradient; log_prob still reaches the weights)."""
+        if self.components == 1:
+            mean, std = self.means[:, 0], self.log_std[0].exp()
+        else:
+            k = torch.multinomial(torch.softmax(self.logits, -1), 1, generator=generator).squeeze(-1)
+            mean, std = self._pick(k), self.log_std[k].exp()
+        return mean + std * torch.randn(mean.shape, generator=generator, device=mean.device)
+
+    def mode(self) -> torch.Tensor:
+        """The mean of each row's most probable component (B, A): the deterministic action's u."""
+        return self._pick(self.logits.argmax(-1))
+
+    def _pick(self, k: torch.Tensor) -> torch.Tensor:
+        return self.means[torch.arange(len(k), device=k.device), k]
+
+
 class Actor(nn.Module):
-    """A Gaussian in pre-tanh space whose tanh is the normalized action."""
+    """A (mixture of) Gaussian(s) in pre-tanh space whose tanh is the normalized action."""
 
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
         a = cfg.actor
         self.cfg = cfg
         self.encoder = ImageEncoder(a.encoder, cfg.image_size)
-        self.trunk = mlp([a.encoder.feature_dim, *a.hidden, cfg.action_dim])
-        self.log_std = nn.Parameter(torch.full((cfg.action_dim,), a.init_log_std))
+        k = a.components
+        # one component needs no weight: its output layer and log std keep the reference's shapes
+        self.trunk = mlp([a.encoder.feature_dim, *a.hidden, k * cfg.action_dim + (k if k > 1 else 0)])
+        self.log_std = nn.Parameter(torch.full((k * cfg.action_dim,), a.init_log_std))
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Images (B, 3, H, W) -> pre-tanh mean (B, A) and log std (A,), clamped."""
+    def forward(self, x: torch.Tensor) -> SquashedMixture:
+        """Images (B, 3, H, W) -> the policy's distribution over pre-tanh actions."""
         return self.from_conv(self.encoder.convs(x))
 
-    def from_conv(self, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def from_conv(self, conv: torch.Tensor) -> SquashedMixture:
         """The same from the encoder's flattened conv output (training shares it with the critics)."""
-        a = self.cfg.actor
-        return self.trunk(self.encoder.head(conv)), self.log_std.clamp(a.log_std_min, a.log_std_max)
-
-    def distribution(self, x: torch.Tensor) -> torch.distributions.Normal:
-        return _normal(*self(x))
-
-    def distribution_from_conv(self, conv: torch.Tensor) -> torch.distributions.Normal:
-        return _normal(*self.from_conv(conv))
-
-
-def _normal(mean: torch.Tensor, log_std: torch.Tensor) -> torch.distributions.Normal:
-    return torch.distributions.Normal(mean, log_std.exp().expand_as(mean))
-
-
-def tanh_log_prob(dist: torch.distributions.Normal, pre_tanh: torch.Tensor) -> torch.Tensor:
-    """log pi(a) of a = tanh(u), u ~ dist, summed over action dimensions (the change of variables
-    subtracts log(1 - tanh(u)^2), written stably as 2 (log 2 - u - softplus(-2u)))."""
-    correction = 2.0 * (np.log(2.0) - pre_tanh - nn.functional.softplus(-2.0 * pre_tanh))
-    return (dist.log_prob(pre_tanh) - correction).sum(-1)
+        a, dim = self.cfg.actor, self.cfg.action_dim
+        out = self.trunk(self.encoder.head(conv))
+        means = out[:, : a.components * dim].reshape(len(out), a.components, dim)
+        logits = out[:, a.components * dim:] if a.components > 1 else out.new_zeros(len(out), 1)
+        log_std = self.log_std.clamp(a.log_std_min, a.log_std_max).reshape(a.components, dim)
+        return SquashedMixture(logits, means, log_std)
 
 
 def atanh(actions: torch.Tensor, eps: float = 1e-6) -> torch.Tensor:
@@ -203,7 +242,8 @@ class ImagePolicy:
         return self.config.action_dim
 
     def act(self, images: np.ndarray) -> np.ndarray:
-        """(H, W, 3) or (B, H, W, 3) uint8 -> (A,) or (B, A) in [-1, 1]: tanh of the mean."""
+        """(H, W, 3) or (B, H, W, 3) uint8 -> (A,) or (B, A) in [-1, 1]: tanh of the (most probable
+        component's) mean."""
         images = np.asarray(images)
         single = images.ndim == 3
         batch = images[None] if single else images
@@ -211,8 +251,8 @@ class ImagePolicy:
             raise ValueError(f"this policy takes uint8 images of shape ({self.image_size}, {self.image_size}, 3), "
                              f"got {images.dtype} {images.shape}")
         with torch.inference_mode():
-            mean, _ = self.actor(images_to_tensor(batch, self.device))
-            actions = torch.tanh(mean).cpu().numpy().astype(np.float64)
+            mode = self.actor(images_to_tensor(batch, self.device)).mode()
+            actions = torch.tanh(mode).cpu().numpy().astype(np.float64)
         return actions[0] if single else actions
 
 
