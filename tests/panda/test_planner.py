@@ -124,6 +124,16 @@ def test_pick_below_the_table_is_raised_and_noted(planner):
     assert any("raised" in n for n in plan.notes)
 
 
+def test_a_place_below_its_pick_sets_the_object_down_at_the_pick_height(planner, kin):
+    action = PickPlaceAction(pick=(0.5, 0.0, 0.025), place=(0.5, 0.1, 0.003))
+    for raised, expected_z in ((True, 0.025), (False, planner.cfg.grasp.min_tcp_z)):
+        cfg = planner.cfg.model_copy(update={"grasp": planner.cfg.grasp.model_copy(update={"place_not_below_pick": raised})})
+        plan = ActionPlanner(cfg, kinematics=kin).plan(action, planner.home)
+        descend = next(s for s in plan.steps if s.waypoint == DESCEND_PLACE)
+        assert planner.tcp_in_task(descend.q[-1])[2, 3] == pytest.approx(expected_z, abs=1e-3)
+        assert any("pick's" in n for n in plan.notes) == raised
+
+
 def test_calibration_moves_the_plan_with_the_base(kin):
     """A base 0.2 m along task +y, turned 90°: task points map through it onto the same reach."""
     cal = BaseCalibration(position=(0.0, 0.2, 0.0), yaw_deg=90.0)

@@ -128,6 +128,11 @@ class GraspConfig(_Frozen):
         0.01, description="m in the task frame: a pick or place below this is raised to it (the fingertips would hit the table)"
     )
     tcp_z_offset: float = Field(0.0, description="m added to pick and place z (where the TCP sits relative to the point)")
+    place_not_below_pick: bool = Field(
+        True, description="a place lower than its pick is raised to the pick's height: what the gripper holds then "
+                          "sits down where it rested before, instead of being pushed (with the arm) into the table. "
+                          "The pickers' simulation lets contacts push a box back up; a policy trained there places at "
+                          "its action space's floor, which stalls the arm")
     yaw_candidates_deg: tuple[float, ...] = Field(
         (0.0, 90.0, -90.0, 180.0),
         min_length=1,

@@ -101,6 +101,9 @@ def action_waypoints(action: PickPlaceAction, cal: BaseCalibration, cfg: GraspCo
 
     pick = tcp_point(action.pick, "pick")
     place = tcp_point(action.place, "place")
+    if cfg.place_not_below_pick and place[2] < pick[2]:
+        notes.append(f"place z {place[2]:.3f} m raised to the pick's {pick[2]:.3f} m (the held object sets down)")
+        place[2] = pick[2]
     safe_z = max(max(pick[2], place[2]) + cfg.clearance, cfg.min_safe_z)
     above_pick = np.array([pick[0], pick[1], safe_z])
     above_place = np.array([place[0], place[1], safe_z])
