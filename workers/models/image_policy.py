@@ -14,8 +14,7 @@ most probable one.
 `ImagePolicy` is the stable interface for the evaluate and deploy stages: ``ImagePolicy.load(dir)``
 reads ``policy.pt`` (a state dict, ``torch.load(..., weights_only=True)``) and ``policy.json``
 (the `PolicyConfig` that rebuilds the network); ``act`` is deterministic (tanh of the most probable
-component's mean) and
-never augments the image.
+component's mean) and never augments the image.
 """
 
 from __future__ import annotations
