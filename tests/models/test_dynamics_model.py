@@ -28,6 +28,35 @@ def test_shapes_of_every_architecture_and_head(architecture, head):
     assert model.rollout(particles[:, 0], actions).shape == (5, 3, cfg.num_particles, 3)
 
 
+@pytest.mark.parametrize("architecture", ["cnn_lstm", "lstm"])
+def test_the_split_first_lstm_step_equals_nn_lstm(architecture):
+    """A one-step call from the zero state takes the split-product path; a two-step call runs
+    nn.LSTM. Their first steps, and the states they hand on, must agree."""
+    torch.manual_seed(0)
+    cfg = small_config(architecture=architecture)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, batch=5, steps=2)
+    with torch.no_grad():
+        both, _ = model(particles[:, :2], actions)  # nn.LSTM over two steps
+        first, state = model(particles[:, :1], actions[:, :1])  # the split path
+        second, _ = model(particles[:, 1:2], actions[:, 1:], state)  # nn.LSTM from the split path's state
+    torch.testing.assert_close(first[:, 0], both[:, 0], atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(second[:, 0], both[:, 1], atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("architecture", typing.get_args(Architecture))
+def test_one_shared_start_encoding_equals_one_per_candidate(architecture):
+    torch.manual_seed(0)
+    cfg = small_config(architecture=architecture)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, batch=6, steps=3)
+    start = particles[:1, 0].expand(6, -1, -1)
+    with torch.no_grad():
+        shared = model.rollout(start, actions, model.encode(particles[:1, 0]))
+        each = model.rollout(start.clone(), actions)
+    torch.testing.assert_close(shared, each, atol=1e-6, rtol=1e-5)
+
+
 def test_the_output_scale_bounds_the_dense_head():
     cfg = small_config(head="dense", displacement_scale=(0.01, 0.02, 0.03))
     particles, actions = random_batch(cfg)

@@ -8,7 +8,7 @@ import torch
 
 from tests.models.conftest import random_batch, small_config
 from workers.models.dynamics import DynamicsModel, save_model
-from workers.models.predictor import DynamicsPredictor
+from workers.models.predictor import CPU_BATCH_PARTICLES, CUDA_BATCH_PARTICLES, DynamicsPredictor, auto_chunk_size
 
 
 @pytest.fixture
@@ -61,3 +61,13 @@ def test_cuda_matches_cpu(tmp_path, predictor):
     save_model(predictor.model, tmp_path / "m")
     gpu = DynamicsPredictor.load(tmp_path / "m", device="cuda")
     np.testing.assert_allclose(gpu.rollout(start, actions), predictor.rollout(start, actions), atol=1e-4, rtol=1e-4)
+
+
+def test_default_chunk_is_sized_by_particles(tmp_path):
+    model = DynamicsModel(small_config())
+    n = model.cfg.num_particles
+    assert DynamicsPredictor(model).chunk_size == CPU_BATCH_PARTICLES // n
+    assert auto_chunk_size(256, torch.device("cpu")) == 256  # a 16x16 cloth
+    assert auto_chunk_size(256, torch.device("cuda")) == CUDA_BATCH_PARTICLES // 256 > 256
+    assert auto_chunk_size(10 * CPU_BATCH_PARTICLES, torch.device("cpu")) == 1  # never empty
+    assert DynamicsPredictor(model, chunk_size=7).chunk_size == 7

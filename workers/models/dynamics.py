@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Literal, NamedTuple
 
 import torch
+import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
@@ -102,15 +103,12 @@ class ParticleEncoder(nn.Module):
 
 class Encoded(NamedTuple):
     """What a step needs of a state before the action is known: a planner computes it once for
-    a start state shared by a whole population. Leading dims (...) as the positions had."""
+    a start state shared by a whole population (leading dim 1, broadcast against the actions).
+    Leading dims (...) as the positions had."""
 
     features: torch.Tensor  # (..., F): the encoder's, plus the scaled centroid when it is an input
     centroid: torch.Tensor  # (..., 3) metres
     rel: torch.Tensor  # (..., N, 3) centroid-relative positions / position_scale
-
-    def expand(self, batch: int) -> Encoded:
-        """One state's encoding (leading dim 1) shared by ``batch`` candidates."""
-        return Encoded(*(x.expand(batch, *x.shape[1:]) for x in self))
 
 
 class ParticleHead(nn.Module):
@@ -142,10 +140,17 @@ class ParticleHead(nn.Module):
         pick point, and how much farther that is than the nearest particle's: 0 for the one it
         would grasp), (B, T, C) context -> the residual (B, T, N, 3) in [-1, 1] and, with
         ``carry``, the shares (B, T, N, k, 3)."""
-        x = self.particle_in(torch.cat([rel, grasp], dim=-1)) + self.context_in(context).unsqueeze(-2)
+        # particle_in of [rel, grasp] as two products: rel may be one state shared by the whole
+        # population (leading dim 1), and is then multiplied once. The sums are in place: x is
+        # the size of the population times the particles.
+        w = self.particle_in.weight
+        x = F.linear(grasp, w[:, 3:], self.particle_in.bias)
+        x.add_(F.linear(rel, w[:, :3])).add_(self.context_in(context).unsqueeze(-2))
         out = self.body(x)
-        residual = torch.tanh(out[..., :3])
-        share = torch.sigmoid(out[..., 3:]).unflatten(-1, (self.num_pickers, 3)) if self.carry else None
+        # Contiguous copies first: torch's tanh and sigmoid on a strided slice of the 3 + 3k wide
+        # output run about 10x slower than on a dense tensor (they were a quarter of a CEM plan).
+        residual = torch.tanh(out[..., :3].contiguous())
+        share = torch.sigmoid(out[..., 3:].contiguous()).unflatten(-1, (self.num_pickers, 3)) if self.carry else None
         return residual, share
 
 
@@ -198,16 +203,33 @@ class DynamicsModel(nn.Module):
         world = self.action_low + (points + 1.0) * 0.5 * (self.action_high - self.action_low)
         return (world - centroid.unsqueeze(-2)) / self.cfg.position_scale
 
+    def _first_lstm_step(self, features: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, State]:
+        """The LSTM's step from the zero state, its input product split into the features' and
+        the action's: features shared by a population (leading dim 1) are multiplied once
+        instead of once per candidate. The same gates as ``nn.LSTM`` (order i, f, g, o)."""
+        lstm = self.core
+        w = lstm.weight_ih_l0
+        nf = features.shape[-1]
+        gates = F.linear(features, w[:, :nf]) + F.linear(action, w[:, nf:], lstm.bias_ih_l0 + lstm.bias_hh_l0)
+        i, _, g, o = gates.chunk(4, dim=-1)  # the forget gate multiplies the zero cell state
+        c = torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        return h, (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
+
     def transition(self, enc: Encoded, actions: torch.Tensor, state: State = None) -> tuple[torch.Tensor, State]:
-        """Encoded states (leading dims B, T) and actions (B, T, 6k) -> displacements
-        (B, T, N, 3) in metres and the recurrent state after the last step."""
+        """Encoded states (leading dims B, T, or 1, 1 for one state shared by B candidates) and
+        actions (B, T, 6k) -> displacements (B, T, N, 3) in metres and the recurrent state after
+        the last step."""
         points = self.action_points(actions, enc.centroid)
         action = points.flatten(-2)
-        x = torch.cat([enc.features, action], dim=-1)
-        if self.recurrent:
-            y, state = self.core(x, state)
+        if self.recurrent and state is None and actions.shape[1] == 1:
+            y, state = self._first_lstm_step(enc.features, action)
         else:
-            y = self.core(x)
+            x = torch.cat([enc.features.expand(*action.shape[:-1], -1), action], dim=-1)
+            if self.recurrent:
+                y, state = self.core(x, state)
+            else:
+                y = self.core(x)
         if self.cfg.head == "dense":
             return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
         k = self.cfg.num_pickers
@@ -233,7 +255,8 @@ class DynamicsModel(nn.Module):
     def rollout(self, positions: torch.Tensor, actions: torch.Tensor, encoded: Encoded | None = None) -> torch.Tensor:
         """Open loop: start states (B, N, 3) and action sequences (B, H, 6k) -> the predicted
         states after each action (B, H, N, 3), each prediction fed back as the next input.
-        ``encoded`` is ``encode(positions)`` when the caller has it already."""
+        ``encoded`` is ``encode(positions)`` when the caller has it already, with leading dim 1
+        when every candidate starts from the same state."""
         enc = encoded if encoded is not None else self.encode(positions)
         state: State = None
         out = []

@@ -16,9 +16,20 @@ import torch
 
 from workers.models.dynamics import DynamicsModel, load_model
 
-#: Candidates per batch: big enough to keep the matmuls efficient, small enough that the
-#: per-particle head's activations (chunk x particles x width) stay in cache-sized tens of MB.
-DEFAULT_CHUNK = 1024
+#: Candidate-particles per batch on the CPU: 256 candidates of a 16x16 cloth. Population 16,000,
+#: horizon 2, on this 2-core machine: 1.78 s at 256 candidates of 256 particles vs 2.25 s at 1,024;
+#: 64 candidates of a 32x32 cloth 2.17 s vs 3.03 s at 256; three boxes 0.052 s at 21,845 vs
+#: 0.135 s at 256 (the per-call overhead wins there).
+CPU_BATCH_PARTICLES = 65_536
+#: On CUDA a batch is one kernel launch per layer, so it pays to fill the device: 4,096
+#: candidates of a 16x16 cloth.
+CUDA_BATCH_PARTICLES = 1_048_576
+
+
+def auto_chunk_size(num_particles: int, device: torch.device) -> int:
+    """Candidates per batched call for states of ``num_particles`` on ``device``."""
+    budget = CUDA_BATCH_PARTICLES if device.type == "cuda" else CPU_BATCH_PARTICLES
+    return max(1, budget // num_particles)
 
 
 def pick_device(device: str = "auto") -> torch.device:
@@ -29,13 +40,14 @@ def pick_device(device: str = "auto") -> torch.device:
 
 
 class DynamicsPredictor:
-    def __init__(self, model: DynamicsModel, chunk_size: int = DEFAULT_CHUNK):
+    def __init__(self, model: DynamicsModel, chunk_size: int | None = None):
+        """``chunk_size``: candidates per batched call; None sizes it by ``auto_chunk_size``."""
         self.model = model.eval()
-        self.chunk_size = chunk_size
         self.device = next(model.parameters()).device
+        self.chunk_size = chunk_size or auto_chunk_size(model.cfg.num_particles, self.device)
 
     @classmethod
-    def load(cls, directory: str | Path, device: str = "auto", chunk_size: int = DEFAULT_CHUNK) -> DynamicsPredictor:
+    def load(cls, directory: str | Path, device: str = "auto", chunk_size: int | None = None) -> DynamicsPredictor:
         """From a dynamics stage's output directory (``model.pt`` + ``model.json``)."""
         return cls(load_model(Path(directory), pick_device(device)), chunk_size=chunk_size)
 
@@ -63,7 +75,7 @@ class DynamicsPredictor:
             raise ValueError(f"actions must have shape (P, H, {self.action_dim}), got {tuple(acts.shape)}")
         with torch.inference_mode():
             encoded = self.model.encode(start[None])
-            out = torch.cat([self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded.expand(len(chunk)))
+            out = torch.cat([self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded)
                              for chunk in acts.split(self.chunk_size)])
         return out.cpu().numpy() if as_numpy else out
 

@@ -23,7 +23,7 @@ import torch
 from pydantic import Field
 
 from workers.context import MergeContext, StageContext
-from workers.models.predictor import DEFAULT_CHUNK, DynamicsPredictor
+from workers.models.predictor import DynamicsPredictor
 from workers.planning.convert import Conversion, PlannerConfig, convert_demo, padded_teacher_actions
 from workers.planning.models import ForwardModel, LearnedModel, SimulatorModel
 from workers.plots import comparison_histogram
@@ -64,8 +64,9 @@ class ConvertConfig(StageConfig):
     # execution
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="where the dynamics model runs")
     torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: torch's own)")
-    candidates_per_call: int = Field(DEFAULT_CHUNK, ge=1, description="candidates per batched model call (1: the "
-                                                                      "reference's one-at-a-time loop)")
+    candidates_per_call: int | None = Field(None, ge=1, description="candidates per batched model call (1: the "
+                                                                    "reference's one-at-a-time loop; default: sized "
+                                                                    "by particles so the activations stay in cache)")
 
 
 @register

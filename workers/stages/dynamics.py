@@ -29,7 +29,7 @@ from workers import peak_memory
 from workers.context import StageContext
 from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, ModelConfig, displacement_loss, save_model
 from workers.models.evaluation import errors, fit_patch_radius, rigid_prediction
-from workers.models.predictor import DEFAULT_CHUNK, DynamicsPredictor, best_rollout_seconds, pick_device
+from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, pick_device
 from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_records
 from workers.plots import training_curve
 from workers.sim import ThreeBoxesConfig
@@ -85,7 +85,8 @@ class DynamicsConfig(StageConfig):
     # execution
     device: Literal["auto", "cpu", "cuda"] = Field("auto", description="auto: CUDA when present")
     torch_threads: int | None = Field(None, ge=1, description="torch intra-op threads (default: torch's own)")
-    inference_chunk: int = Field(DEFAULT_CHUNK, ge=1, description="largest population predicted in one batch (bounds memory)")
+    inference_chunk: int | None = Field(None, ge=1, description="candidates predicted in one batch (default: sized "
+                                                              "by particles so the activations stay in cache)")
 
     def net_config(self, num_particles: int, num_pickers: int, position_scale: float,
                      displacement_scale: tuple[float, float, float]) -> ModelConfig:
