@@ -29,8 +29,9 @@ stages:
       cost: {place_height_weight: 0.3}   # set boxes down: one place height for the policy to learn
   dmfd:
     pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
-    env_steps: 600
-    validate_every: 200
+    env_steps: 1500
+    validate_every: 500
+    demo_batch_fraction: 0.9 # exploration helps once 90% of each batch is demonstrations (see README)
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
     actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see README)

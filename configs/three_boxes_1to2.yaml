@@ -9,7 +9,8 @@ env:
 stages:
   teacher_demos: {episodes: 100, episodes_per_shard: 50, pickers: 1, horizon: 3}
   convert: {pickers: 2, demos_per_shard: 50}
-  dmfd: {pickers: 2, pretrain_updates: 2000, env_steps: 600, validate_every: 200, validation_episodes: 20,
+  dmfd: {pickers: 2, pretrain_updates: 2000, env_steps: 1500, validate_every: 500, validation_episodes: 20,
+         demo_batch_fraction: 0.9,
          share_conv: false, actor: {components: 4},
          torch_threads: 2}
   evaluate:
