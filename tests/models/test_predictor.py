@@ -71,3 +71,12 @@ def test_default_chunk_is_sized_by_particles(tmp_path):
     assert auto_chunk_size(256, torch.device("cuda")) == CUDA_BATCH_PARTICLES // 256 > 256
     assert auto_chunk_size(10 * CPU_BATCH_PARTICLES, torch.device("cpu")) == 1  # never empty
     assert DynamicsPredictor(model, chunk_size=7).chunk_size == 7
+
+
+def test_batches_come_one_at_a_time_and_make_up_the_rollout(predictor):
+    start, actions = population(predictor)  # 10 candidates in batches of 4
+    batches = list(predictor.iter_rollouts(start, actions))
+    assert [len(chunk) for chunk, _ in batches] == [4, 4, 2]
+    assert not torch.is_inference_mode_enabled()  # the generator does not leak inference mode
+    np.testing.assert_allclose(torch.cat([chunk for chunk, _ in batches]).numpy(), actions)
+    np.testing.assert_allclose(torch.cat([p for _, p in batches]).numpy(), predictor.rollout(start, actions))

@@ -9,6 +9,7 @@ into chunks only to bound memory (activations grow with population × particles)
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -65,7 +66,14 @@ class DynamicsPredictor:
 
         NumPy in, NumPy out; a tensor in gives a tensor on this predictor's device (so a
         planner can score candidates there)."""
-        as_numpy = not isinstance(start_particles, torch.Tensor)
+        out = torch.cat([predicted for _, predicted in self.iter_rollouts(start_particles, actions)])
+        return out if isinstance(start_particles, torch.Tensor) else out.cpu().numpy()
+
+    def iter_rollouts(self, start_particles: np.ndarray | torch.Tensor,
+                      actions: np.ndarray | torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """``rollout`` one batch at a time: (the batch's actions, its predictions) on this
+        predictor's device, the start state encoded once for all of them. A planner scores
+        each batch as it comes, so the whole population's predicted states never exist at once."""
         start = torch.as_tensor(start_particles, dtype=torch.float32, device=self.device)
         acts = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         n = self.num_particles
@@ -75,9 +83,10 @@ class DynamicsPredictor:
             raise ValueError(f"actions must have shape (P, H, {self.action_dim}), got {tuple(acts.shape)}")
         with torch.inference_mode():
             encoded = self.model.encode(start[None])
-            out = torch.cat([self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded)
-                             for chunk in acts.split(self.chunk_size)])
-        return out.cpu().numpy() if as_numpy else out
+        for chunk in acts.split(self.chunk_size):
+            with torch.inference_mode():  # not held across the yield: the caller's code runs there
+                predicted = self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded)
+            yield chunk, predicted
 
 
 def best_rollout_seconds(predictor: DynamicsPredictor, start: torch.Tensor, actions: torch.Tensor, repeats: int) -> float:

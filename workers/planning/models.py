@@ -80,12 +80,9 @@ class LearnedModel:
         self.num_pickers = predictor.action_dim // 6
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
-        device = self.predictor.device
-        begin = torch.as_tensor(start.particles, dtype=torch.float32, device=device)
-        acts = torch.as_tensor(actions, dtype=torch.float32, device=device)
+        begin = torch.as_tensor(start.particles, dtype=torch.float32, device=self.predictor.device)
         with torch.inference_mode():
-            out = [objective.cost(begin, self.predictor.rollout(begin, chunk), chunk)
-                   for chunk in acts.split(self.predictor.chunk_size)]
+            out = [objective.cost(begin, predicted, chunk) for chunk, predicted in self.predictor.iter_rollouts(begin, actions)]
         return torch.cat(out).double().cpu().numpy()
 
     def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
