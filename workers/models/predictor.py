@@ -2,8 +2,10 @@
 CEM population of action sequences out from one start state.
 
 The start state is shared by every candidate, so its encoding is computed once and broadcast;
-from the second step on, each candidate has its own predicted state. The population is split
-into chunks only to bound memory (activations grow with population × particles).
+from the second step on, each candidate has its own predicted state. The population goes through
+in batches sized by candidates × particles, the size of the per-particle head's activations: on
+the CPU the elementwise work between the matmuls is bound by memory traffic, so a batch whose
+activations stay in cache is faster than a big one (and memory stays bounded on any device).
 """
 
 from __future__ import annotations
