@@ -15,7 +15,10 @@ from workers.models.dmfd import (
     Agent, DMfDConfig, Dims, ReplayBuffer, TwinCritic, actor_losses, advantage_weights, episode_states, polyak_update,
     prefill, random_shift,
 )
-from workers.models.image_policy import Actor, ImagePolicy, SquashedMixture, images_to_tensor, atanh
+from workers.models.image_policy import (
+    Actor, ActorConfig, EncoderConfig, ImagePolicy, PolicyConfig, SpatialSoftArgmax, SquashedMixture, atanh,
+    images_to_tensor,
+)
 from workers.sim import default_task_config, make_env
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Shard
@@ -252,6 +255,23 @@ def test_image_policy_saves_loads_and_acts_deterministically(tmp_path):
         policy.act(np.zeros((16, 16, 3), np.uint8))
     with pytest.raises(ValueError, match="uint8"):
         images_to_tensor(np.zeros((1, 32, 32, 3), np.float32))
+
+
+def test_spatial_soft_argmax_finds_each_channels_peak_between_pixels():
+    maps = torch.full((1, 2, 5, 9), -30.0)
+    maps[0, 0, 4, 0] = 0.0  # bottom-left corner
+    maps[0, 1, 2, 4:6] = 0.0  # two equal pixels in the middle row: half-way between them
+    out = SpatialSoftArgmax(5, 9)(maps)
+    np.testing.assert_allclose(out[0].numpy(), [-1.0, 1.0, 0.125, 0.0], atol=1e-6)
+
+
+def test_a_spatial_softmax_policy_saves_loads_and_acts_the_same(tmp_path):
+    config = PolicyConfig(num_pickers=1, actor=ActorConfig(encoder=EncoderConfig(pooling="spatial_softmax")))
+    policy = ImagePolicy.untrained(config, seed=3)
+    assert policy.actor.encoder.head[0].in_features == 2 * config.actor.encoder.conv_channels
+    images = np.random.default_rng(1).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    policy.save(tmp_path)
+    np.testing.assert_allclose(ImagePolicy.load(tmp_path).act(images), policy.act(images), rtol=1e-6)
 
 
 def test_teacher_demonstrations_and_bad_mixtures_are_refused():

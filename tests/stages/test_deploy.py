@@ -8,11 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from pydantic import ValidationError
 
 from workers.context import StageContext
 from workers.models.image_policy import ImagePolicy, PolicyConfig
-from workers.sim import ThreeBoxesConfig, default_task_config
+from workers.sim import ThreeBoxesConfig, default_task_config, make_env
+from workers.sim.variants import VariantSampler
 from workers.stages import registry
 from workers.stages.datagen import EPISODES_FILE
 from workers.stages.deploy import PICKERS_FILE, TRAJECTORIES_FILE, Deploy, DeployConfig
@@ -94,6 +96,38 @@ def test_an_untrained_policy_acts_from_the_robot_world_images(tmp_path):
     assert frames["panda_link0"] == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)  # ThreeBoxes' robot base
     # At home the TCP hangs above the table, where the logged picker position says it is.
     assert frames["tcp"][2] > 0.3 and ep.pickers[0, 0] == pytest.approx(frames["tcp"], abs=1e-6)
+
+
+def constant_policy(directory: Path, action: np.ndarray) -> Path:
+    """A real image policy whose output layer ignores the image and always says ``action``."""
+    policy = ImagePolicy.untrained(PolicyConfig(num_pickers=1, image_size=32, task="three_boxes"), seed=0)
+    out = policy.actor.trunk[-1]
+    with torch.no_grad():
+        out.weight.zero_()
+        out.bias.copy_(torch.atanh(torch.as_tensor(action, dtype=torch.float32)))
+    policy.save(directory)
+    return directory
+
+
+@pytest.mark.parametrize("snap", [True, False])
+def test_the_robot_picks_what_the_pickers_would_grasp(tmp_path, snap):
+    """A pick 3 cm beside a box: the pickers grasp the box at its centre, and so does the robot
+    with snap_picks; without, the TCP goes to the policy's point."""
+    cfg = ThreeBoxesConfig(camera={"render": False})
+    variant = VariantSampler(cfg, 100)(100_000)  # deploy's first variant (its default seed and offset)
+    with make_env(cfg, 1) as env:
+        box = env.reset(variant).observation["particles"][0]
+        pick = box + np.array([0.03, 0.0, 0.0])
+        goal = np.array([0.5, 0.0, box[2]])  # free space between the other two boxes
+        action = env.action_space.encode(pick[None], goal[None])
+    _, m = deploy(tmp_path, constant_policy(tmp_path / "policy", action), env=ThreeBoxesConfig(), episodes=1,
+                  images=False, snap_picks=snap)
+    with TrajectoryReader(tmp_path / "deploy" / EPISODES_FILE) as r:
+        (ep,) = list(r.episodes(include_incomplete=False))
+    assert ep.objects[0][0] == pytest.approx(box, abs=1e-6)
+    assert ep.infos[0]["pick"] == pytest.approx(box if snap else pick, abs=1e-5)
+    if snap:  # grasped at its centre and carried: the box sits where the policy placed it
+        assert ep.infos[0]["grasped"] and np.linalg.norm(ep.objects[1][0, :2] - goal[:2]) < 0.01
 
 
 def test_unreachable_actions_are_counted_named_and_skipped(tmp_path):

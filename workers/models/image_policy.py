@@ -23,6 +23,7 @@ import math
 import os
 import tempfile
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -45,6 +46,10 @@ class EncoderConfig(_Frozen):
     kernel_size: int = Field(3, ge=1)
     feature_dim: int = Field(50, ge=1, description="size of the Linear -> LayerNorm -> tanh feature vector")
     leaky_slope: float = Field(0.01, ge=0, description="negative slope of the leaky ReLUs")
+    pooling: Literal["flatten", "spatial_softmax"] = Field(
+        "flatten", description="what the head sees of the last conv maps: all of them flattened (the reference), or "
+                               "each channel's expected image position under a softmax over its pixels (2 numbers a "
+                               "channel, to a fraction of a pixel)")
 
 
 class ActorConfig(_Frozen):
@@ -100,6 +105,22 @@ def mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+class SpatialSoftArgmax(nn.Module):
+    """(B, C, H, W) maps -> (B, 2C): per channel the expected (x, y) in [-1, 1] under a softmax over
+    its pixels. A pick point is a position in the image; flattened maps make the head learn each
+    position as a separate input, this hands it over directly and below the pixel grid."""
+
+    def __init__(self, height: int, width: int):
+        super().__init__()
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, height), torch.linspace(-1, 1, width), indexing="ij")
+        self.register_buffer("grid", torch.stack([xs.reshape(-1), ys.reshape(-1)], dim=1), persistent=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c = x.shape[:2]
+        weights = torch.softmax(x.reshape(b, c, -1), dim=-1)
+        return (weights @ self.grid).reshape(b, 2 * c)
+
+
 class ImageEncoder(nn.Module):
     def __init__(self, cfg: EncoderConfig, image_size: int):
         super().__init__()
@@ -109,7 +130,10 @@ class ImageEncoder(nn.Module):
             convs += [nn.Conv2d(channels, cfg.conv_channels, cfg.kernel_size, stride=2 if i == 0 else 1),
                       nn.LeakyReLU(cfg.leaky_slope)]
             channels = cfg.conv_channels
-        self.convs = nn.Sequential(*convs, nn.Flatten())
+        with torch.no_grad():
+            maps = nn.Sequential(*convs)(torch.zeros(1, 3, image_size, image_size)).shape[2:]
+        pool = SpatialSoftArgmax(*maps) if cfg.pooling == "spatial_softmax" else nn.Flatten()
+        self.convs = nn.Sequential(*convs, pool)
         with torch.no_grad():
             flat = self.convs(torch.zeros(1, 3, image_size, image_size)).shape[1]
         self.head = nn.Sequential(nn.Linear(flat, cfg.feature_dim), nn.LayerNorm(cfg.feature_dim), nn.Tanh())

@@ -79,6 +79,10 @@ class DeployConfig(StageConfig):
     variant_offset: int = Field(100_000, ge=0, description="episode j uses variant variant_offset + j of the sampler "
                                                            "seeded with seed; keep it above every training index")
     images: bool = Field(True, description="log the camera image of every state")
+    snap_picks: bool = Field(
+        True, description="the robot picks what the pickers would grasp from the policy's pick point (the nearest box "
+        "or particle within their grasp radius), at that object's origin, as the pickers do; on a real robot this is "
+        "a perception step that finds the object. False: the TCP goes to the policy's point as it is")
     calibration: BaseCalibration | None = Field(
         None, description="robot base in the task frame; default: ThreeBoxes' robot_base (the cloth tasks have none: "
         "give one, e.g. ClothFold {position: [0, 0.5, 0], yaw_deg: -90})")
@@ -296,7 +300,8 @@ class Deploy(Stage):
         for t in range(c.env.horizon):
             view.step_count = t
             action = policy.act(image) if policy else script(view, None)
-            picks, places = mirror.action_space.decode(action)
+            executed = mirror.snap_picks(action) if c.snap_picks else action
+            picks, places = mirror.action_space.decode(executed)
             act = PickPlaceAction(pick=tuple(picks[0]), place=tuple(places[0]))
             info: dict[str, Any] = {"pick": act.pick, "place": act.place}
             actions += 1
