@@ -35,7 +35,7 @@ stages:
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
     actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see README)
-    torch_threads: 2         # it runs alone: every other stage before it has finished
+    torch_threads: 2         # it runs alone here; a sweep running dmfd jobs side by side gives each 1 (ablations/)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
   deploy:
