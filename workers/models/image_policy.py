@@ -131,11 +131,10 @@ class ImageEncoder(nn.Module):
                       nn.LeakyReLU(cfg.leaky_slope)]
             channels = cfg.conv_channels
         with torch.no_grad():
-            maps = nn.Sequential(*convs)(torch.zeros(1, 3, image_size, image_size)).shape[2:]
-        pool = SpatialSoftArgmax(*maps) if cfg.pooling == "spatial_softmax" else nn.Flatten()
-        self.convs = nn.Sequential(*convs, pool)
-        with torch.no_grad():
-            flat = self.convs(torch.zeros(1, 3, image_size, image_size)).shape[1]
+            maps = nn.Sequential(*convs)(torch.zeros(1, 3, image_size, image_size)).shape[1:]
+        spatial = cfg.pooling == "spatial_softmax"
+        self.convs = nn.Sequential(*convs, SpatialSoftArgmax(*maps[1:]) if spatial else nn.Flatten())
+        flat = 2 * maps[0] if spatial else maps.numel()
         self.head = nn.Sequential(nn.Linear(flat, cfg.feature_dim), nn.LayerNorm(cfg.feature_dim), nn.Tanh())
         self.feature_dim = cfg.feature_dim
 
