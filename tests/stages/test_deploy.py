@@ -12,7 +12,7 @@ import torch
 from pydantic import ValidationError
 
 from workers.context import StageContext
-from workers.models.image_policy import ImagePolicy, PolicyConfig
+from workers.models.image_policy import ImagePolicy, PolicyConfig, atanh
 from workers.sim import ThreeBoxesConfig, default_task_config, make_env
 from workers.sim.variants import VariantSampler
 from workers.stages import registry
@@ -104,7 +104,7 @@ def constant_policy(directory: Path, action: np.ndarray) -> Path:
     out = policy.actor.trunk[-1]
     with torch.no_grad():
         out.weight.zero_()
-        out.bias.copy_(torch.atanh(torch.as_tensor(action, dtype=torch.float32)))
+        out.bias.copy_(atanh(torch.as_tensor(action, dtype=torch.float32)))
     policy.save(directory)
     return directory
 
