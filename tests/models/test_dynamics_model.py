@@ -29,19 +29,21 @@ def test_shapes_of_every_architecture_and_head(architecture, head):
 
 
 @pytest.mark.parametrize("architecture", ["cnn_lstm", "lstm"])
-def test_the_split_first_lstm_step_equals_nn_lstm(architecture):
-    """A one-step call from the zero state takes the split-product path; a two-step call runs
-    nn.LSTM. Their first steps, and the states they hand on, must agree."""
+def test_the_split_lstm_steps_equal_nn_lstm(architecture):
+    """One-step calls take the split-product path, from the zero state and from a carried one;
+    a three-step call runs nn.LSTM. Every step, and the state handed on, must agree."""
     torch.manual_seed(0)
     cfg = small_config(architecture=architecture)
     model = DynamicsModel(cfg)
-    particles, actions = random_batch(cfg, batch=5, steps=2)
+    particles, actions = random_batch(cfg, batch=5, steps=3)
     with torch.no_grad():
-        both, _ = model(particles[:, :2], actions)  # nn.LSTM over two steps
-        first, state = model(particles[:, :1], actions[:, :1])  # the split path
-        second, _ = model(particles[:, 1:2], actions[:, 1:], state)  # nn.LSTM from the split path's state
-    torch.testing.assert_close(first[:, 0], both[:, 0], atol=1e-6, rtol=1e-5)
-    torch.testing.assert_close(second[:, 0], both[:, 1], atol=1e-6, rtol=1e-5)
+        together, last = model(particles[:, :3], actions)  # nn.LSTM over three steps
+        state = None
+        for t in range(3):  # the split path, its state carried from step to step
+            step, state = model(particles[:, t:t + 1], actions[:, t:t + 1], state)
+            torch.testing.assert_close(step[:, 0], together[:, t], atol=1e-6, rtol=1e-5)
+    for mine, reference in zip(state, last):
+        torch.testing.assert_close(mine, reference, atol=1e-6, rtol=1e-5)
 
 
 @pytest.mark.parametrize("architecture", typing.get_args(Architecture))

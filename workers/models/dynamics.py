@@ -203,16 +203,24 @@ class DynamicsModel(nn.Module):
         world = self.action_low + (points + 1.0) * 0.5 * (self.action_high - self.action_low)
         return (world - centroid.unsqueeze(-2)) / self.cfg.position_scale
 
-    def _first_lstm_step(self, features: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, State]:
-        """The LSTM's step from the zero state, its input product split into the features' and
-        the action's: features shared by a population (leading dim 1) are multiplied once
-        instead of once per candidate. The same gates as ``nn.LSTM`` (order i, f, g, o)."""
+    def _lstm_step(self, features: torch.Tensor, action: torch.Tensor, state: State) -> tuple[torch.Tensor, State]:
+        """One LSTM step, its input product split into the features' and the action's: features
+        shared by a population (leading dim 1) are multiplied once instead of once per candidate,
+        and no (features, action) concatenation is copied. The same gates as ``nn.LSTM`` (order
+        i, f, g, o); for one step at a time it is also faster than ``nn.LSTM``'s oneDNN kernel
+        on the CPU (a third of a CEM plan there, against a seventh as plain matmuls)."""
         lstm = self.core
         w = lstm.weight_ih_l0
         nf = features.shape[-1]
         gates = F.linear(features, w[:, :nf]) + F.linear(action, w[:, nf:], lstm.bias_ih_l0 + lstm.bias_hh_l0)
-        i, _, g, o = gates.chunk(4, dim=-1)  # the forget gate multiplies the zero cell state
-        c = torch.sigmoid(i) * torch.tanh(g)
+        if state is None:
+            i, _, g, o = gates.chunk(4, dim=-1)  # the forget gate multiplies the zero cell state
+            c = torch.sigmoid(i) * torch.tanh(g)
+        else:
+            h0, c0 = (x.transpose(0, 1) for x in state)
+            gates = gates + F.linear(h0, lstm.weight_hh_l0)
+            i, f, g, o = gates.chunk(4, dim=-1)
+            c = torch.sigmoid(f) * c0 + torch.sigmoid(i) * torch.tanh(g)
         h = torch.sigmoid(o) * torch.tanh(c)
         return h, (h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous())
 
@@ -222,8 +230,8 @@ class DynamicsModel(nn.Module):
         the last step."""
         points = self.action_points(actions, enc.centroid)
         action = points.flatten(-2)
-        if self.recurrent and state is None and actions.shape[1] == 1:
-            y, state = self._first_lstm_step(enc.features, action)
+        if self.recurrent and actions.shape[1] == 1:
+            y, state = self._lstm_step(enc.features, action, state)
         else:
             x = torch.cat([enc.features.expand(*action.shape[:-1], -1), action], dim=-1)
             if self.recurrent:
