@@ -10,7 +10,9 @@ stages:
   teacher_demos: {episodes: 20, episodes_per_shard: 10}
   random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false}
   demo1p: {episodes: 20, episodes_per_shard: 10}
-  dynamics: {epochs: 150}
+  dynamics:
+    epochs: 150
+    architecture: lstm   # converts 11 of 20 demos, the paper's cnn_lstm 3 (configs/ablations/dynamics_architecture.yaml)
   convert: {demos_per_shard: 5}
   dmfd: {env_steps: 3000}
   evaluate:

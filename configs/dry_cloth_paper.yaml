@@ -9,7 +9,7 @@ stages:
   teacher_demos: {episodes: 100, episodes_per_shard: 10}
   random_data: {episodes: 10000, episodes_per_shard: 100}
   demo1p: {episodes: 100, episodes_per_shard: 10}
-  dynamics: {epochs: 300, device: auto}
+  dynamics: {epochs: 300, device: auto, architecture: cnn_lstm}   # the paper's model
   convert: {demos_per_shard: 5, device: auto}
   dmfd:
     env_steps: 100000

@@ -3,5 +3,7 @@
 # conversions only: `mail-lfd run configs/ablations/optimizer.yaml --only convert`.
 extends: ../dry_cloth.yaml
 name: ablation_optimizer
+stages:
+  dynamics: {architecture: cnn_lstm}   # the model these optimizers were compared on (README)
 sweep:
   stages.convert.planner.optimizer.name: [random, cmaes, mppi, cem]

@@ -6,11 +6,14 @@ the learned dynamics vs scored one candidate at a time (the reference's loop), s
 For each cloth task, one teacher demo (the scripted 2-picker teacher) is converted for a
 1-picker student by CEM in MPC mode (student horizon 3, planning horizon 2: three plans per
 demo) at the paper's budget (DryCloth: 32,000 interactions, 1 iteration; ClothFold: 15,000, 2).
-The batched figure is the whole conversion, planning and executing in the true simulator. The
-loop figure scores ``--loop-candidates`` candidates one per model call, and scales the time per
-candidate to the demo's evaluations (scoring all of them one by one would take minutes). The
-model is the dynamics stage's default architecture, untrained (the weights do not change the
-cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
+The batched figure is the whole conversion: scoring the population through the learned dynamics
+in batches, and executing each chosen step in the true simulator. The loop is the reference's:
+each candidate rolled out by itself from the start state (encoded anew each time) and scored.
+``--loop-candidates`` of them are timed and the time per candidate scaled to the demo's
+evaluations (scoring all of them one by one would take minutes); the loop's demo adds the same
+executing time as the batched one. Two speed-ups: of the whole demo, and of the scoring alone.
+The model is the dynamics stage's default architecture, untrained (the weights do not change
+the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
 
 The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched).
 """
@@ -46,16 +49,37 @@ def teacher_demo(task_cfg, seed: int):
     return np.stack([start, end]), variant
 
 
-def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, variant, candidates: int,
-                               seed: int) -> float:
-    """One model call per candidate sequence (chunk size 1), as the reference scores them."""
-    one = LearnedModel(DynamicsPredictor(predictor.model, chunk_size=1))
-    actions = np.random.default_rng(seed).uniform(-1, 1, (candidates, 2, predictor.action_dim))
+class TimedModel:
+    """A forward model that adds up the seconds spent scoring candidates."""
+
+    def __init__(self, model: LearnedModel):
+        self.model, self.num_pickers, self.seconds = model, model.num_pickers, 0.0
+
+    def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
+        t0 = time.perf_counter()
+        out = self.model.costs(start, actions, objective)
+        self.seconds += time.perf_counter() - t0
+        return out
+
+    def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
+        return self.model.predict(start, actions)
+
+
+def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, candidates: int, seed: int) -> float:
+    """The reference's loop: one candidate sequence per model call, from the start state."""
+    model = predictor.model
+    start = torch.as_tensor(states[0], dtype=torch.float32, device=predictor.device)
+    rng = np.random.default_rng(seed)
+    actions = torch.as_tensor(rng.uniform(-1, 1, (candidates, 2, predictor.action_dim)), dtype=torch.float32,
+                              device=predictor.device)
     objective = Objective(np.repeat(states[-1:], 2, axis=0), step_weights("all", 2), "l2")
-    start = PlanStart(states[0], variant, np.zeros((0, predictor.action_dim)))
-    one.costs(start, actions[:2], objective)  # warm-up
-    t0 = time.perf_counter()
-    one.costs(start, actions, objective)
+    with torch.inference_mode():
+        def score(sequence: torch.Tensor) -> torch.Tensor:
+            return objective.cost(start, model.rollout(start[None], sequence[None]), sequence[None])
+        score(actions[0])  # warm-up
+        t0 = time.perf_counter()
+        for sequence in actions:
+            score(sequence)
     return (time.perf_counter() - t0) / candidates
 
 
@@ -74,7 +98,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
           f"torch threads {torch.get_num_threads()}")
-    print(f"{'task':>10} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} {'loop s/demo':>12} {'speed-up':>9}")
+    print(f"{'task':>10} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} {'of it scoring':>14} "
+          f"{'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17}")
     headline = None
     for task in ("dry_cloth", "cloth_fold"):
         task_cfg = default_task_config(task, cloth={"resolution": args.resolution}, camera={"render": False})
@@ -85,16 +110,18 @@ def main() -> None:
             predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
         planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
+        model = TimedModel(LearnedModel(predictor))
         with make_env(task_cfg, 1, seed=args.seed) as env:
-            conversion = convert_demo(states, variant, env, LearnedModel(predictor), planner,
-                                      np.random.default_rng(args.seed))
-        per_candidate = loop_seconds_per_candidate(predictor, states, variant, loop_n, args.seed)
-        loop = per_candidate * conversion.evaluations
+            conversion = convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed))
+        executing = conversion.seconds - model.seconds
+        loop_scoring = loop_seconds_per_candidate(predictor, states, loop_n, args.seed) * conversion.evaluations
+        loop = loop_scoring + executing
         print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
-              f"{loop:>12.1f} {loop / conversion.seconds:>8.1f}x")
+              f"{model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
+              f"{loop_scoring / model.seconds:>16.1f}x")
         if task == "dry_cloth":
             headline = conversion.seconds
-    print(f"(loop: {loop_n} candidates timed one per call, scaled to the demo's evaluations)")
+    print(f"(loop: {loop_n} candidates timed one per call, scaled to the demo's evaluations, plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 
 
