@@ -12,7 +12,9 @@ stages:
   random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false, pick_jitter: 1.2}
   demo1p: {episodes: 20, episodes_per_shard: 10}
   dynamics: {epochs: 150}
-  convert: {demos_per_shard: 5}
+  convert:
+    demos_per_shard: 5
+    planner: {iterations: 8}   # the paper's 15,000 interactions in 8 CEM iterations, not 2 (README: kept 0.51 vs 0.43)
   dmfd: {env_steps: 3000}
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

@@ -10,7 +10,7 @@ stages:
   random_data: {episodes: 10000, episodes_per_shard: 100}
   demo1p: {episodes: 100, episodes_per_shard: 10}
   dynamics: {epochs: 300, device: auto}
-  convert: {demos_per_shard: 5, device: auto}
+  convert: {demos_per_shard: 5, device: auto, planner: {iterations: 2}}   # the paper's CEM
   dmfd:
     env_steps: 100000
     actor: {hidden: [1024, 1024]}
