@@ -9,8 +9,8 @@ env:
   horizon: 3
 stages:
   teacher_demos:
-    episodes: 100         # the paper's count: the image policy needs ~100 demos (20 imitate at ~0.5)
-    episodes_per_shard: 50
+    episodes: 400         # the paper has 100; the image policy gains from more (20: ~0.5, 100: ~0.7, 400: ~0.8)
+    episodes_per_shard: 100
   random_data:
     pickers: 2
     episodes: 2000
@@ -24,7 +24,7 @@ stages:
   dynamics:
     epochs: 200
   convert:
-    demos_per_shard: 50
+    demos_per_shard: 100
     planner:
       budget: 30000         # 8 CEM iterations place each box to ~1 cm (2 iterations: ~1.6 cm)
       iterations: 8
