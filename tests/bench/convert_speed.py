@@ -9,8 +9,9 @@ demo) at the paper's budget (DryCloth: 32,000 interactions, 1 iteration; ClothFo
 The batched figure is the whole conversion: scoring the population through the learned dynamics
 in batches, and executing each chosen step in the true simulator. The loop is the reference's:
 each candidate rolled out by itself from the start state (encoded anew each time) and scored.
-``--loop-candidates`` of them are timed and the time per candidate scaled to the demo's
-evaluations (scoring all of them one by one would take minutes); the loop's demo adds the same
+``--loop-candidates`` of them are timed at each planned horizon and the time per candidate
+scaled to the demo's candidates of that horizon (scoring all of them one by one would take
+minutes); the loop's demo adds the same
 executing time as the batched one. Two speed-ups: of the whole demo, and of the scoring alone.
 The model is the dynamics stage's default architecture, untrained (the weights do not change
 the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
@@ -24,6 +25,7 @@ import argparse
 import os
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -50,29 +52,34 @@ def teacher_demo(task_cfg, seed: int):
 
 
 class TimedModel:
-    """A forward model that adds up the seconds spent scoring candidates."""
+    """A forward model that adds up the seconds spent scoring candidates, and counts the
+    candidates of each planned horizon (an mpc demo's last plan is shorter)."""
 
     def __init__(self, model: LearnedModel):
         self.model, self.num_pickers, self.seconds = model, model.num_pickers, 0.0
+        self.candidates: Counter[int] = Counter()
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         t0 = time.perf_counter()
         out = self.model.costs(start, actions, objective)
         self.seconds += time.perf_counter() - t0
+        self.candidates[actions.shape[1]] += len(actions)
         return out
 
     def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
         return self.model.predict(start, actions)
 
 
-def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, candidates: int, seed: int) -> float:
-    """The reference's loop: one candidate sequence per model call, from the start state."""
+def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, horizon: int, candidates: int,
+                               seed: int) -> float:
+    """The reference's loop: one candidate sequence of ``horizon`` steps per model call, from the
+    start state."""
     model = predictor.model
     start = torch.as_tensor(states[0], dtype=torch.float32, device=predictor.device)
     rng = np.random.default_rng(seed)
-    actions = torch.as_tensor(rng.uniform(-1, 1, (candidates, 2, predictor.action_dim)), dtype=torch.float32,
+    actions = torch.as_tensor(rng.uniform(-1, 1, (candidates, horizon, predictor.action_dim)), dtype=torch.float32,
                               device=predictor.device)
-    objective = Objective(np.repeat(states[-1:], 2, axis=0), step_weights("all", 2), "l2")
+    objective = Objective(np.repeat(states[-1:], horizon, axis=0), step_weights("all", horizon), "l2")
     with torch.inference_mode():
         def score(sequence: torch.Tensor) -> torch.Tensor:
             return objective.cost(start, model.rollout(start[None], sequence[None]), sequence[None])
@@ -114,14 +121,16 @@ def main() -> None:
         with make_env(task_cfg, 1, seed=args.seed) as env:
             conversion = convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed))
         executing = conversion.seconds - model.seconds
-        loop_scoring = loop_seconds_per_candidate(predictor, states, loop_n, args.seed) * conversion.evaluations
+        loop_scoring = sum(n * loop_seconds_per_candidate(predictor, states, h, loop_n, args.seed)
+                           for h, n in model.candidates.items())
         loop = loop_scoring + executing
         print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
               f"{model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
               f"{loop_scoring / model.seconds:>16.1f}x")
         if task == "dry_cloth":
             headline = conversion.seconds
-    print(f"(loop: {loop_n} candidates timed one per call, scaled to the demo's evaluations, plus the same executing)")
+    print(f"(loop: {loop_n} candidates per planned horizon timed one per call, scaled to the demo's candidates, "
+          f"plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 
 
