@@ -11,8 +11,8 @@ in batches, and executing each chosen step in the true simulator. The loop is th
 each candidate rolled out by itself from the start state (encoded anew each time) and scored.
 ``--loop-candidates`` of them are timed at each planned horizon and the time per candidate
 scaled to the demo's candidates of that horizon (scoring all of them one by one would take
-minutes); the loop's demo adds the same
-executing time as the batched one. Two speed-ups: of the whole demo, and of the scoring alone.
+minutes); the loop's demo adds the same executing time as the batched one. Two speed-ups: of
+the whole demo, and of the scoring alone.
 The model is the dynamics stage's default architecture, untrained (the weights do not change
 the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
 

@@ -208,7 +208,7 @@ class DynamicsModel(nn.Module):
         shared by a population (leading dim 1) are multiplied once instead of once per candidate,
         and no (features, action) concatenation is copied. The same gates as ``nn.LSTM`` (order
         i, f, g, o); for one step at a time it is also faster than ``nn.LSTM``'s oneDNN kernel
-        on the CPU (a third of a CEM plan there, against a seventh as plain matmuls)."""
+        on the CPU (a DryCloth CEM plan of 16,000 candidates, horizon 2: 1.91 -> 1.48 s)."""
         lstm = self.core
         w = lstm.weight_ih_l0
         nf = features.shape[-1]
