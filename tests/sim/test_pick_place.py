@@ -46,6 +46,20 @@ def test_box_lands_near_the_place_point(make_small_env):
     assert np.allclose(after[[0, 2]], boxes[[0, 2]], atol=1e-3)  # the others stay
 
 
+def test_a_box_set_down_onto_another_rests_on_it(make_small_env):
+    """The place point lies inside the other box, as a learned policy's often does: the descent
+    stops where the carried box touches it, so it comes to rest on top and the other stays."""
+    for below in (0.0, 0.02):  # at the other box's centre, and 2 cm under it
+        env = make_small_env("three_boxes")
+        env.reset(env.sampler(0))
+        boxes = env.task.objects(env.physics)
+        place = boxes[1] + np.array([0.01, 0.0, -below])
+        env.step(env.action_space.encode(boxes[0][None], place[None]))
+        after = env.task.objects(env.physics)
+        assert np.linalg.norm(after[1] - boxes[1]) < 0.005
+        assert np.linalg.norm(after[0, :2] - place[:2]) < 0.01 and after[0, 2] > boxes[1, 2] + 0.04  # on top
+
+
 def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_env):
     for task in ("three_boxes", "cloth_fold"):
         env = make_small_env(task, num_pickers=2)

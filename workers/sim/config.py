@@ -78,6 +78,12 @@ class PickerConfig(_Frozen):
     lift_stagger: float = Field(
         0.0, ge=0, description="m, picker i carries this much higher than picker i-1 (keeps boxes apart)"
     )
+    release_on_contact: bool = Field(
+        False,
+        description="a loaded descent onto the place point stops, and the pickers release, once what one holds "
+        "touches anything: a box set down onto another comes to rest on it instead of being driven through it "
+        "(the stiff grasp then launches the other box up to a metre away)",
+    )
 
 
 class CameraConfig(_Frozen):
@@ -255,7 +261,9 @@ class ThreeBoxesConfig(_TaskBase):
     min_box_gap: float = Field(0.02, ge=0, description="m of free space between boxes at the start")
     action_bounds: Bounds = Bounds(low=(0.25, -0.15, 0.0), high=(0.8, 0.15, 0.2))
     place_clearance: float = Field(0.002, ge=0, description="m, scripts release a box this far above the table")
-    pickers: PickerConfig = PickerConfig(grasp_radius=0.05, lift_height=0.08, lift_stagger=0.07, home=(0.5, 0.0, 0.3))
+    pickers: PickerConfig = PickerConfig(
+        grasp_radius=0.05, lift_height=0.08, lift_stagger=0.07, home=(0.5, 0.0, 0.3), release_on_contact=True
+    )
     camera: CameraConfig = CameraConfig(lookat=(0.525, 0.0, 0.02), distance=0.55, elevation_deg=-35.0)
 
     @model_validator(mode="after")

@@ -2,7 +2,8 @@
 
 Sequence, all pickers in step: approach above the pick point and descend onto it; grasp the
 nearest graspable (cloth particle or box) within the grasp radius; lift to the carry height;
-carry over the place point; descend onto it; release; settle. A picker that grasped nothing
+carry over the place point; descend onto it (with ``release_on_contact``, only until what a
+picker holds touches something); release; settle. A picker that grasped nothing
 moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
 the world is left exactly as it was (no physics step is taken).
 
@@ -116,9 +117,12 @@ class PickAndPlace:
             self.graspables.carry_floor(starts, places),
             self.cfg.lift_stagger,
         )
+        held_bodies = np.array([bodies[g] for g in grasped if g is not None])
         moving = 0
-        for a, b in zip(waypoints[:-1], waypoints[1:]):
+        for a, b in zip(waypoints[:-2], waypoints[1:-1]):
             moving += self._move(physics, a, b, held)
+        touched = held_bodies if self.cfg.release_on_contact else None
+        moving += self._move(physics, waypoints[-2], waypoints[-1], held, stop_on_contact=touched)
         physics.release_all()
         settle = self._settle(physics)
         mujoco.mj_forward(physics.m, physics.d)
@@ -136,8 +140,10 @@ class PickAndPlace:
                 starts[i] = positions[g]
         return grasped, starts, bodies
 
-    def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray) -> int:
-        """Move every picker from a to b in the same time, set by the longest loaded path."""
+    def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray,
+              stop_on_contact: np.ndarray | None = None) -> int:
+        """Move every picker from a to b in the same time, set by the longest loaded path; with
+        ``stop_on_contact`` (body ids), stop where the pickers are once one of them touches anything."""
         length = float(np.max(np.linalg.norm((b - a)[held], axis=1)))
         steps = math.ceil(length / (self.cfg.speed * physics.dt) - 1e-9)
         smooth = self.cfg.motion_profile == "smooth"
@@ -149,6 +155,8 @@ class PickAndPlace:
             mujoco.mj_step(physics.m, physics.d)
             if self.on_step is not None:
                 self.on_step(physics)
+            if stop_on_contact is not None and physics.in_contact(stop_on_contact):
+                return s
         physics.set_picker_positions(b)  # pickers whose own path was empty still end at b
         return steps
 
