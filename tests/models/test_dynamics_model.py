@@ -12,11 +12,14 @@ from tests.models.conftest import BOXES, random_batch, small_config
 from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, displacement_loss, load_model, save_model
 
 VARIANTS = [(a, h) for a in typing.get_args(Architecture) for h in typing.get_args(Head)]
+#: Learnt grasp rule, and told it (a radius that, in ``random_batch``'s clouds, some picks are within and some not).
+GRASP_RADII = [None, 0.05]
 
 
+@pytest.mark.parametrize("grasp_radius", GRASP_RADII)
 @pytest.mark.parametrize(("architecture", "head"), VARIANTS)
-def test_shapes_of_every_architecture_and_head(architecture, head):
-    cfg = small_config(architecture=architecture, head=head)
+def test_shapes_of_every_architecture_and_head(architecture, head, grasp_radius):
+    cfg = small_config(architecture=architecture, head=head, grasp_radius=grasp_radius)
     model = DynamicsModel(cfg)
     particles, actions = random_batch(cfg, batch=5, steps=3)
     delta, state = model(particles[:, :-1], actions)
@@ -28,12 +31,13 @@ def test_shapes_of_every_architecture_and_head(architecture, head):
     assert model.rollout(particles[:, 0], actions).shape == (5, 3, cfg.num_particles, 3)
 
 
+@pytest.mark.parametrize("grasp_radius", GRASP_RADII)
 @pytest.mark.parametrize("architecture", ["cnn_lstm", "lstm"])
-def test_the_split_lstm_steps_equal_nn_lstm(architecture):
+def test_the_split_lstm_steps_equal_nn_lstm(architecture, grasp_radius):
     """One-step calls take the split-product path, from the zero state and from a carried one;
     a three-step call runs nn.LSTM. Every step, and the state handed on, must agree."""
     torch.manual_seed(0)
-    cfg = small_config(architecture=architecture)
+    cfg = small_config(architecture=architecture, grasp_radius=grasp_radius)
     model = DynamicsModel(cfg)
     particles, actions = random_batch(cfg, batch=5, steps=3)
     with torch.no_grad():
@@ -46,10 +50,11 @@ def test_the_split_lstm_steps_equal_nn_lstm(architecture):
         torch.testing.assert_close(mine, reference, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.parametrize("grasp_radius", GRASP_RADII)
 @pytest.mark.parametrize("architecture", typing.get_args(Architecture))
-def test_one_shared_start_encoding_equals_one_per_candidate(architecture):
+def test_one_shared_start_encoding_equals_one_per_candidate(architecture, grasp_radius):
     torch.manual_seed(0)
-    cfg = small_config(architecture=architecture)
+    cfg = small_config(architecture=architecture, grasp_radius=grasp_radius)
     model = DynamicsModel(cfg)
     particles, actions = random_batch(cfg, batch=6, steps=3)
     start = particles[:1, 0].expand(6, -1, -1)
@@ -57,6 +62,29 @@ def test_one_shared_start_encoding_equals_one_per_candidate(architecture):
         shared = model.rollout(start, actions, model.encode(particles[:1, 0]))
         each = model.rollout(start.clone(), actions)
     torch.testing.assert_close(shared, each, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("grasp_radius", GRASP_RADII)
+def test_a_model_told_the_grasp_rule_carries_nothing_from_beyond_the_radius(grasp_radius):
+    """A carry head fixed to share everything (and no residual) carries the grasped box to the
+    place point; when the pick lies 7 cm from the nearest box and the model knows the 5 cm
+    radius, nothing moves, as in the simulator. A model not told the rule carries it anyway."""
+    cfg = small_config(num_particles=3, conv_layers=4, grasp_radius=grasp_radius)
+    model = DynamicsModel(cfg)
+    last = model.head.body[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 30.0, 30.0, 30.0]))
+    low, high = torch.tensor(cfg.action_low), torch.tensor(cfg.action_high)
+    normalized = lambda w: 2 * (torch.tensor(w) - low) / (high - low) - 1  # noqa: E731
+    boxes = torch.tensor([[[0.1, 0.0, 0.025], [-0.1, 0.0, 0.025], [0.3, 0.2, 0.025]]])
+    place = (-0.2, 0.1, 0.025)
+    for pick, grasps in (((0.13, 0.0, 0.025), True), ((0.17, 0.0, 0.025), grasp_radius is None)):
+        action = torch.cat([normalized(pick), normalized(place)])[None, None]
+        with torch.no_grad():
+            delta, _ = model(boxes[:, None], action)
+        expected = (torch.tensor(place) - boxes[0, 0]).expand(3, 3) if grasps else torch.zeros(3, 3)
+        torch.testing.assert_close(delta[0, 0], expected, atol=1e-6, rtol=0)
 
 
 def test_the_output_scale_bounds_the_dense_head():

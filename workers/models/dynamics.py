@@ -50,8 +50,8 @@ State = tuple[torch.Tensor, torch.Tensor] | None
 
 class ModelConfig(BaseModel):
     """Everything needed to rebuild a trained model: its shape and the normalization fitted on
-    its training data. The stage config holds the defaults; this has none, so a checkpoint
-    always says exactly what it is."""
+    its training data. The stage config holds the defaults; this has none (but ``grasp_radius``,
+    which older checkpoints lack), so a checkpoint always says exactly what it is."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -70,10 +70,20 @@ class ModelConfig(BaseModel):
     displacement_scale: tuple[float, float, float] = Field(description="m per axis: the initial output scale")
     action_low: tuple[float, float, float] = Field(description="task-frame point that a normalized -1 maps to")
     action_high: tuple[float, float, float] = Field(description="task-frame point that a normalized +1 maps to")
+    grasp_radius: float | None = Field(
+        None, gt=0, description="m: the pickers' grasp radius, when the model is told the grasp rule (a picker holds "
+                                "the nearest particle within it, or nothing); None for a model that must learn it "
+                                "(and for checkpoints written before the field existed)")
 
     @property
     def action_dim(self) -> int:
         return 6 * self.num_pickers
+
+    @property
+    def action_input_dim(self) -> int:
+        """What a step feeds the core and the head's context about its action: the pick and place
+        points, and per picker whether it holds anything when the grasp rule is known."""
+        return self.action_dim + (self.num_pickers if self.grasp_radius is not None else 0)
 
 
 def _conv_length(length: int, kernel: int, stride: int, padding: int) -> int:
@@ -138,7 +148,8 @@ class ParticleHead(nn.Module):
                 context: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(B, T, N, 3) positions, (B, T, N, 2k) grasp features (per picker: the distance to its
         pick point, and how much farther that is than the nearest particle's: 0 for the one it
-        would grasp), (B, T, C) context -> the residual (B, T, N, 3) in [-1, 1] and, with
+        would grasp), (B, T, C) context (whether each picker holds anything is in it, when the
+        model knows the grasp rule) -> the residual (B, T, N, 3) in [-1, 1] and, with
         ``carry``, the shares (B, T, N, k, 3)."""
         # particle_in of [rel, grasp] as two products: rel may be one state shared by the whole
         # population (leading dim 1), and is then multiplied once. The sums are in place: x is
@@ -167,7 +178,7 @@ class DynamicsModel(nn.Module):
         else:
             self.encoder = ParticleEncoder(cfg)
             state_dim = self.encoder.out_dim
-        core_in = state_dim + (3 if cfg.centroid_input else 0) + cfg.action_dim
+        core_in = state_dim + (3 if cfg.centroid_input else 0) + cfg.action_input_dim
         if cfg.architecture == "cnn":
             self.core: nn.Module = nn.Sequential(nn.Linear(core_in, cfg.hidden_size), nn.LeakyReLU())
         else:
@@ -175,7 +186,7 @@ class DynamicsModel(nn.Module):
         if cfg.head == "dense":
             self.head: nn.Module = nn.Sequential(nn.Linear(cfg.hidden_size, 3 * n), nn.LayerNorm(3 * n), nn.Tanh())
         else:
-            self.head = ParticleHead(cfg, cfg.hidden_size + cfg.action_dim, carry=cfg.head == "carry")
+            self.head = ParticleHead(cfg, cfg.hidden_size + cfg.action_input_dim, carry=cfg.head == "carry")
         #: Metres per unit of the tanh output, per axis; starts at the data's largest
         #: displacement and is learned with the rest.
         self.output_scale = nn.Parameter(torch.tensor(cfg.displacement_scale, dtype=torch.float32))
@@ -229,7 +240,18 @@ class DynamicsModel(nn.Module):
         actions (B, T, 6k) -> displacements (B, T, N, 3) in metres and the recurrent state after
         the last step."""
         points = self.action_points(actions, enc.centroid)
+        k = self.cfg.num_pickers
+        picks, places = points[..., :k, :], points[..., k:, :]
+        pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
+        nearest = pick_distance.min(dim=-2, keepdim=True)  # (B, T, 1, k): what each picker would grasp
         action = points.flatten(-2)
+        holds = None
+        if self.cfg.grasp_radius is not None:
+            # The simulator's rule, not something to learn: a picker whose nearest particle lies
+            # beyond the radius holds nothing and moves nothing. Learnt, the step at the radius
+            # comes out smooth, and a planner then favours picks just outside it.
+            holds = (nearest.values <= self.cfg.grasp_radius / self.cfg.position_scale).to(pick_distance.dtype)
+            action = torch.cat([action, holds.squeeze(-2)], dim=-1)
         if self.recurrent and actions.shape[1] == 1:
             y, state = self._lstm_step(enc.features, action, state)
         else:
@@ -240,10 +262,6 @@ class DynamicsModel(nn.Module):
                 y = self.core(x)
         if self.cfg.head == "dense":
             return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
-        k = self.cfg.num_pickers
-        picks, places = points[..., :k, :], points[..., k:, :]
-        pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
-        nearest = pick_distance.min(dim=-2, keepdim=True)  # (B, T, 1, k): what each picker would grasp
         grasp = torch.cat([pick_distance, pick_distance - nearest.values], dim=-1)
         residual, share = self.head(enc.rel, grasp, torch.cat([y, action], dim=-1))
         delta = residual * self.output_scale
@@ -252,6 +270,8 @@ class DynamicsModel(nn.Module):
             # minus the grasped particle's position, not minus the pick point.
             grasped = torch.take_along_dim(enc.rel, nearest.indices.squeeze(-2).unsqueeze(-1), dim=-2)
             offset = (places - grasped) * self.cfg.position_scale  # (B, T, k, 3) metres
+            if holds is not None:
+                offset = offset * holds.transpose(-1, -2)
             delta = delta + (share * offset.unsqueeze(-3)).sum(dim=-2)
         return delta, state
 

@@ -58,6 +58,9 @@ class DynamicsConfig(StageConfig):
                                             "reference's Linear -> LayerNorm -> tanh over all 3N outputs")
     head_hidden: int = Field(32, ge=1, description="width of the per-particle heads' MLP")
     head_layers: int = Field(2, ge=1, description="hidden layers of the per-particle heads' MLP")
+    grasp_input: bool = Field(True, description="tell the model the pickers' grasp rule (env.pickers.grasp_radius): "
+                                                 "whether each picker holds anything. False: it learns the rule "
+                                                 "from the data, as the reference's model does")
     centroid_input: bool = Field(True, description="also feed the centroid's absolute position (where the world is not "
                                                    "translation invariant: the ground, DryCloth's rail)")
     output_scale_margin: float = Field(1.0, gt=0, description="the output scale starts at this times the training data's "
@@ -97,6 +100,7 @@ class DynamicsConfig(StageConfig):
             hidden_size=self.hidden_size, head=self.head, head_hidden=self.head_hidden, head_layers=self.head_layers,
             centroid_input=self.centroid_input, position_scale=position_scale, displacement_scale=displacement_scale,
             action_low=self.env.action_bounds.low, action_high=self.env.action_bounds.high,
+            grasp_radius=self.env.pickers.grasp_radius if self.grasp_input else None,
         )
 
 
