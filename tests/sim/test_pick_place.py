@@ -60,6 +60,22 @@ def test_a_box_set_down_onto_another_rests_on_it(make_small_env):
         assert np.linalg.norm(after[0, :2] - place[:2]) < 0.01 and after[0, 2] > boxes[1, 2] + 0.04  # on top
 
 
+def test_one_picker_setting_down_early_leaves_the_others_carrying(make_small_env):
+    """Two pickers descend together; the one whose box lands on another lets go there, the other
+    carries its box all the way down to its own place point."""
+    env = make_small_env("three_boxes", num_pickers=2)
+    env.reset(env.sampler(0))
+    boxes = env.task.objects(env.physics)
+    places = np.array([boxes[1] + [0.01, 0.0, -0.02], boxes[2] + [0.0, 0.1, 0.0]])
+    env.step(env.action_space.encode(boxes[[0, 2]], places))
+    after = env.task.objects(env.physics)
+    assert after[0, 2] > boxes[1, 2] + 0.04 and np.linalg.norm(after[1] - boxes[1]) < 0.005  # on top of box 1
+    pickers = env.physics.picker_positions()
+    assert pickers[0, 2] > places[0, 2] + 0.04  # stopped where box 0 touched box 1
+    assert np.allclose(pickers[1], places[1])  # the other went all the way down, holding its box
+    assert np.linalg.norm(after[2] - places[1]) < 0.01
+
+
 def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_env):
     for task in ("three_boxes", "cloth_fold"):
         env = make_small_env(task, num_pickers=2)

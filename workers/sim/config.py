@@ -80,9 +80,9 @@ class PickerConfig(_Frozen):
     )
     release_on_contact: bool = Field(
         False,
-        description="a loaded descent onto the place point stops, and the pickers release, once what one holds "
-        "touches anything: a box set down onto another comes to rest on it instead of being driven through it "
-        "(the stiff grasp then launches the other box up to a metre away)",
+        description="in the descent onto the place point a picker stops, and lets go, once what it holds touches "
+        "anything (the others go on): a box set down onto another comes to rest on it instead of being driven "
+        "through it (the stiff grasp then launches the other box up to a metre away)",
     )
 
 

@@ -139,6 +139,9 @@ class SimPhysics(dm_mujoco.Physics):
         self.m.eq_data[eq, :6] = 0.0
         self.d.eq_active[eq] = 1
 
+    def release(self, picker: int) -> None:
+        self.d.eq_active[self.grasp_eq_ids[picker]] = 0
+
     def release_all(self) -> None:
         self.d.eq_active[self.grasp_eq_ids] = 0
 

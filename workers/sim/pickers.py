@@ -2,8 +2,8 @@
 
 Sequence, all pickers in step: approach above the pick point and descend onto it; grasp the
 nearest graspable (cloth particle or box) within the grasp radius; lift to the carry height;
-carry over the place point; descend onto it (with ``release_on_contact``, only until what a
-picker holds touches something); release; settle. A picker that grasped nothing
+carry over the place point; descend onto it (with ``release_on_contact``, each picker only
+until what it holds touches something, and it lets go there); release; settle. A picker that grasped nothing
 moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
 the world is left exactly as it was (no physics step is taken).
 
@@ -117,12 +117,11 @@ class PickAndPlace:
             self.graspables.carry_floor(starts, places),
             self.cfg.lift_stagger,
         )
-        held_bodies = np.array([bodies[g] for g in grasped if g is not None])
         moving = 0
         for a, b in zip(waypoints[:-2], waypoints[1:-1]):
             moving += self._move(physics, a, b, held)
-        touched = held_bodies if self.cfg.release_on_contact else None
-        moving += self._move(physics, waypoints[-2], waypoints[-1], held, stop_on_contact=touched)
+        set_down = {i: int(bodies[g]) for i, g in enumerate(grasped) if g is not None} if self.cfg.release_on_contact else None
+        moving += self._move(physics, waypoints[-2], waypoints[-1], held, set_down)
         physics.release_all()
         settle = self._settle(physics)
         mujoco.mj_forward(physics.m, physics.d)
@@ -141,23 +140,34 @@ class PickAndPlace:
         return grasped, starts, bodies
 
     def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray,
-              stop_on_contact: np.ndarray | None = None) -> int:
-        """Move every picker from a to b in the same time, set by the longest loaded path; with
-        ``stop_on_contact`` (body ids), stop where the pickers are once one of them touches anything."""
+              set_down: dict[int, int] | None = None) -> int:
+        """Move every picker from a to b in the same time, set by the longest loaded path. With
+        ``set_down`` (picker -> the body it holds), a picker stops and lets go as soon as its body
+        touches anything, and the others go on; the move ends when every one has let go."""
         length = float(np.max(np.linalg.norm((b - a)[held], axis=1)))
         steps = math.ceil(length / (self.cfg.speed * physics.dt) - 1e-9)
         smooth = self.cfg.motion_profile == "smooth"
+        holding = dict(set_down or {})
+        stopped = np.zeros(len(a), dtype=bool)
+        positions = a.copy()
         for s in range(1, steps + 1):
             u = s / steps
             if smooth:
                 u = u * u * (3.0 - 2.0 * u)
-            physics.set_picker_positions(a + (b - a) * u)
+            positions = np.where(stopped[:, None], positions, a + (b - a) * u)
+            physics.set_picker_positions(positions)
             mujoco.mj_step(physics.m, physics.d)
             if self.on_step is not None:
                 self.on_step(physics)
-            if stop_on_contact is not None and physics.in_contact(stop_on_contact):
-                return s
-        physics.set_picker_positions(b)  # pickers whose own path was empty still end at b
+            for i in [i for i, body in holding.items() if physics.in_contact(np.array([body]))]:
+                physics.release(i)
+                stopped[i] = True
+                del holding[i]
+            if set_down and not holding:
+                steps = s
+                break
+        # pickers whose own path was empty (or that carried nothing) still end at b
+        physics.set_picker_positions(np.where(stopped[:, None], positions, b))
         return steps
 
     def _settled(self, physics: SimPhysics) -> bool:
