@@ -76,6 +76,28 @@ def test_when_no_outcome_was_predicted_the_one_closest_to_the_goal_is_executed()
         np.testing.assert_allclose(env.task.get_observation(env.physics)["particles"], goal, atol=1e-9)
 
 
+class _StillTwoPickerModel(_StillModel):
+    num_pickers = 2
+
+    def costs(self, start, actions, objective):
+        return np.zeros(len(actions))  # every candidate ties: the planner's picker order is arbitrary
+
+
+@pytest.mark.parametrize("mode", ["mpc", "open_loop"])
+def test_a_two_picker_student_executes_its_pickers_in_pick_order(mode):
+    cfg = ThreeBoxesConfig(camera={"render": False})
+    with make_env(cfg, 2) as student:
+        variant = student.sampler(0)
+        start = student.reset(variant).observation["particles"]
+        planner = PlannerConfig(mode=mode, budget=300, iterations=1, verify_candidates=0)
+        actions = convert_demo(np.stack([start, start]), variant, student, _StillTwoPickerModel(), planner,
+                               np.random.default_rng(0)).actions
+    picks_x = actions[:, [0, 3]]
+    assert actions.shape == (3, 12) and np.all(picks_x[:, 0] <= picks_x[:, 1])
+    reordered = student.action_space.sorted_pickers(actions[:, [3, 4, 5, 0, 1, 2, 9, 10, 11, 6, 7, 8]])
+    np.testing.assert_array_equal(reordered, actions)  # places travel with their picks
+
+
 def test_verification_needs_mpc():
     with pytest.raises(ValueError, match="mpc"):
         PlannerConfig(mode="open_loop", verify_candidates=4)

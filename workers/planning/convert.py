@@ -60,6 +60,10 @@ class PlannerConfig(BaseModel):
                                                            "between outcome and prediction is at most this times the "
                                                            "larger of the two motions; 0: try every candidate and "
                                                            "execute the one whose outcome came closest to the goal")
+    sort_pickers: bool = Field(True, description="execute each action with its pickers ordered by pick x (then y): "
+                                                 "the pickers are interchangeable, and a policy learning from "
+                                                 "D_student in the planner's arbitrary order averages the orders "
+                                                 "(ThreeBoxes 3->2: about half the steps came each way)")
     match_intermediate: bool = Field(False, description="multiple shooting: student step h is matched to the "
                                                         "teacher's state at the same fraction of its demo, not "
                                                         "only to the final state")
@@ -135,14 +139,16 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
                         iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify))
         result.evaluations += plan.evaluations
         result.plan_costs.append(plan.cost)
+        ordered = env.action_space.sorted_pickers if cfg.sort_pickers else np.asarray
         if cfg.mode == "open_loop":
-            executed.extend(plan.actions)
+            executed.extend(ordered(plan.actions))
             break
         if cfg.candidates_to_verify:
-            action, particles, tried = _verified_step(env, model, start, plan.ranked[:, :1], goals[t], cfg.verify_tolerance)
+            action, particles, tried = _verified_step(env, model, start, ordered(plan.ranked[:, :1]), goals[t],
+                                                      cfg.verify_tolerance)
             result.tried.append(tried)
         else:
-            action = plan.actions[0]
+            action = ordered(plan.actions[0])
             particles = env.step(action).observation["particles"]
         executed.append(action)
         mean, std = _shifted(plan.mean, plan.std, cfg)

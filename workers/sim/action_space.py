@@ -54,6 +54,22 @@ class PickPlaceActionSpace:
         places = np.asarray(places, dtype=float).reshape(k, 3)
         return np.concatenate([self.to_normalized(picks).ravel(), self.to_normalized(places).ravel()])
 
+    def sorted_pickers(self, actions: np.ndarray) -> np.ndarray:
+        """Actions (..., 6k) with each one's pickers reordered by pick x, then pick y.
+
+        The pickers are interchangeable, so an action and its picker permutations do the same
+        (but for ``lift_stagger``'s carry heights); a planner's order is arbitrary. A policy that
+        learns from actions in either order averages the two."""
+        a = np.asarray(actions, dtype=float)
+        k = self.num_pickers
+        if k == 1:
+            return a.copy()
+        picks = a[..., : 3 * k].reshape(*a.shape[:-1], k, 3)
+        places = a[..., 3 * k :].reshape(*a.shape[:-1], k, 3)
+        order = np.lexsort((picks[..., 1], picks[..., 0]), axis=-1)[..., None]
+        picks, places = np.take_along_axis(picks, order, -2), np.take_along_axis(places, order, -2)
+        return np.concatenate([picks.reshape(*a.shape[:-1], -1), places.reshape(*a.shape[:-1], -1)], axis=-1)
+
     def contains(self, world: np.ndarray) -> np.ndarray:
         w = np.asarray(world, dtype=float)
         return np.all((w >= self.low) & (w <= self.high), axis=-1)
