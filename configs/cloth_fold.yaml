@@ -11,7 +11,9 @@ stages:
   teacher_demos: {episodes: 20, episodes_per_shard: 10}
   random_data: {episodes: 400, episodes_per_shard: 50, variant_offset: 1000, images: false, pick_jitter: 1.2}
   demo1p: {episodes: 20, episodes_per_shard: 10}
-  dynamics: {epochs: 150}
+  dynamics:
+    epochs: 150
+    grasp_input: false   # told the grasp rule, fewer demos converted: all 20 attempts 0.311 vs 0.424 (README)
   convert:
     demos_per_shard: 5
     planner: {iterations: 8}   # the paper's 15,000 interactions in 8 CEM iterations, not 2 (README: kept 0.51 vs 0.43)

@@ -3,5 +3,7 @@
 # `mail-lfd run configs/ablations/dynamics_architecture.yaml --only convert`.
 extends: ../dry_cloth.yaml
 name: ablation_dynamics
+stages:
+  dynamics: {grasp_input: false}   # the paper's models learn the grasp rule; the README's table too
 sweep:
   stages.dynamics.architecture: [cnn_lstm, cnn, lstm]

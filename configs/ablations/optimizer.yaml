@@ -4,6 +4,6 @@
 extends: ../dry_cloth.yaml
 name: ablation_optimizer
 stages:
-  dynamics: {architecture: cnn_lstm}   # the model these optimizers were compared on (README)
+  dynamics: {architecture: cnn_lstm, grasp_input: false}   # the model these optimizers were compared on (README)
 sweep:
   stages.convert.planner.optimizer.name: [random, cmaes, mppi, cem]
