@@ -240,12 +240,13 @@ class DynamicsModel(nn.Module):
         actions (B, T, 6k) -> displacements (B, T, N, 3) in metres and the recurrent state after
         the last step."""
         points = self.action_points(actions, enc.centroid)
+        action = points.flatten(-2)
         k = self.cfg.num_pickers
         picks, places = points[..., :k, :], points[..., k:, :]
-        pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
-        nearest = pick_distance.min(dim=-2, keepdim=True)  # (B, T, 1, k): what each picker would grasp
-        action = points.flatten(-2)
         holds = None
+        if self.cfg.head != "dense" or self.cfg.grasp_radius is not None:
+            pick_distance = (enc.rel.unsqueeze(-2) - picks.unsqueeze(-3)).norm(dim=-1)  # (B, T, N, k)
+            nearest = pick_distance.min(dim=-2, keepdim=True)  # (B, T, 1, k): what each picker would grasp
         if self.cfg.grasp_radius is not None:
             # The simulator's rule, not something to learn: a picker whose nearest particle lies
             # beyond the radius holds nothing and moves nothing. Learnt, the step at the radius

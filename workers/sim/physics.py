@@ -114,13 +114,9 @@ class SimPhysics(dm_mujoco.Physics):
     def body_positions(self, body_ids: np.ndarray) -> np.ndarray:
         return self.d.xpos[body_ids].copy()
 
-    def in_contact(self, body_ids: np.ndarray) -> bool:
-        """Whether any of these bodies touches anything (the contacts of the last step)."""
-        ncon = self.d.ncon
-        if ncon == 0:
-            return False
-        touching = self.m.geom_bodyid[self.d.contact.geom[:ncon]]
-        return bool(np.isin(touching, body_ids).any())
+    def bodies_in_contact(self) -> set[int]:
+        """The bodies that touch something in the contacts of the last step."""
+        return set(self.m.geom_bodyid[self.d.contact.geom[: self.d.ncon]].ravel().tolist())
 
     def body_speeds(self, body_ids: np.ndarray) -> np.ndarray:
         return np.array([np.linalg.norm(self.d.qvel[self.free_body_dof_slice(b)][:3]) for b in body_ids])

@@ -3,8 +3,8 @@
 Sequence, all pickers in step: approach above the pick point and descend onto it; grasp the
 nearest graspable (cloth particle or box) within the grasp radius; lift to the carry height;
 carry over the place point; descend onto it (with ``release_on_contact``, each picker only
-until what it holds touches something, and it lets go there); release; settle. A picker that grasped nothing
-moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
+until what it holds touches something, and it lets go there); release; settle. A picker that
+grasped nothing moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
 the world is left exactly as it was (no physics step is taken).
 
 Approach and descent are kinematic: the pickers have no collision geometry and hold nothing yet,
@@ -120,7 +120,9 @@ class PickAndPlace:
         moving = 0
         for a, b in zip(waypoints[:-2], waypoints[1:-1]):
             moving += self._move(physics, a, b, held)
-        set_down = {i: int(bodies[g]) for i, g in enumerate(grasped) if g is not None} if self.cfg.release_on_contact else None
+        set_down = None
+        if self.cfg.release_on_contact:
+            set_down = {i: int(bodies[g]) for i, g in enumerate(grasped) if g is not None}
         moving += self._move(physics, waypoints[-2], waypoints[-1], held, set_down)
         physics.release_all()
         settle = self._settle(physics)
@@ -159,7 +161,8 @@ class PickAndPlace:
             mujoco.mj_step(physics.m, physics.d)
             if self.on_step is not None:
                 self.on_step(physics)
-            for i in [i for i, body in holding.items() if physics.in_contact(np.array([body]))]:
+            touching = physics.bodies_in_contact() if holding else set()
+            for i in [i for i, body in holding.items() if body in touching]:
                 physics.release(i)
                 stopped[i] = True
                 del holding[i]
