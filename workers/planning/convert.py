@@ -126,6 +126,7 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
     mean = std = None
     steps = horizon if cfg.mode == "open_loop" else min(cfg.planning_horizon, horizon)
     population, iterations = cfg.population(task, steps)
+    ordered = env.action_space.sorted_pickers if cfg.sort_pickers else np.asarray
     while len(executed) < horizon:
         t = len(executed)
         steps = min(steps, horizon - t)
@@ -139,7 +140,6 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
                         iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify))
         result.evaluations += plan.evaluations
         result.plan_costs.append(plan.cost)
-        ordered = env.action_space.sorted_pickers if cfg.sort_pickers else np.asarray
         if cfg.mode == "open_loop":
             executed.extend(ordered(plan.actions))
             break

@@ -62,8 +62,6 @@ class PickPlaceActionSpace:
         learns from actions in either order averages the two."""
         a = np.asarray(actions, dtype=float)
         k = self.num_pickers
-        if k == 1:
-            return a.copy()
         picks = a[..., : 3 * k].reshape(*a.shape[:-1], k, 3)
         places = a[..., 3 * k :].reshape(*a.shape[:-1], k, 3)
         order = np.lexsort((picks[..., 1], picks[..., 0]), axis=-1)[..., None]

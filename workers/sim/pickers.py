@@ -4,8 +4,8 @@ Sequence, all pickers in step: approach above the pick point and descend onto it
 nearest graspable (cloth particle or box) within the grasp radius; lift to the carry height;
 carry over the place point; descend onto it (with ``release_on_contact``, each picker only
 until what it holds touches something, and it lets go there); release; settle. A picker that
-grasped nothing moves along the same path but holds nothing, so it changes nothing. If no picker grasped anything
-the world is left exactly as it was (no physics step is taken).
+grasped nothing moves along the same path but holds nothing, so it changes nothing. If no
+picker grasped anything the world is left exactly as it was (no physics step is taken).
 
 Approach and descent are kinematic: the pickers have no collision geometry and hold nothing yet,
 and the world is at rest after the previous action's settle, so simulating them would only
