@@ -83,3 +83,29 @@ def test_a_plan_ranks_the_best_candidates_seen_over_all_iterations(cfg):
     np.testing.assert_array_equal(plan.ranked[0], plan.actions)
     with pytest.raises(ValueError, match="keep"):
         optimize(cfg, cost, 2, 3, population=50, iterations=1, rng=np.random.default_rng(3), keep=0)
+
+
+def _two_interchangeable_pickers(samples: np.ndarray) -> np.ndarray:
+    """Two 1-D "pickers" per step, either order doing the same: the cost of the better order."""
+    a, b = np.array([-0.5, 0.5]), np.array([0.5, -0.5])
+    return np.minimum(((samples - a) ** 2).sum(axis=(1, 2)), ((samples - b) ** 2).sum(axis=(1, 2)))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_canonical_form_keeps_cem_from_averaging_interchangeable_solutions(seed):
+    """Half the elites find the answer one way round, half the other: refit as they are, the
+    mean lands between the two (nothing); put in one order first, the mean is the answer."""
+    seen: list[np.ndarray] = []
+
+    def cost(samples):
+        seen.append(samples.copy())
+        return _two_interchangeable_pickers(samples)
+
+    ordered = lambda s: np.sort(s, axis=-1)  # noqa: E731
+    kwargs = dict(population=2000, iterations=1, rng=np.random.default_rng(seed))
+    plain = optimize(CEMConfig(), _two_interchangeable_pickers, 1, 2, **kwargs)
+    kwargs["rng"] = np.random.default_rng(seed)
+    canonical = optimize(CEMConfig(), cost, 1, 2, canonical=ordered, **kwargs)
+    assert np.abs(plain.mean).max() < 0.2
+    assert np.abs(canonical.mean - [[-0.5, 0.5]]).max() < 0.1
+    assert all(np.all(s[..., 0] <= s[..., 1]) for s in seen)  # scored in the canonical form

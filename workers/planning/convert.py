@@ -60,10 +60,11 @@ class PlannerConfig(BaseModel):
                                                            "between outcome and prediction is at most this times the "
                                                            "larger of the two motions; 0: try every candidate and "
                                                            "execute the one whose outcome came closest to the goal")
-    sort_pickers: bool = Field(True, description="execute each action with its pickers ordered by pick x (then y): "
-                                                 "the pickers are interchangeable, and a policy learning from "
-                                                 "D_student in the planner's arbitrary order averages the orders "
-                                                 "(ThreeBoxes 3->2: about half the steps came each way)")
+    sort_pickers: bool = Field(True, description="every candidate the optimizer samples has its pickers ordered by pick "
+                                                 "x (then y), and is scored, refit and executed so: the pickers are "
+                                                 "interchangeable, and a policy learning from D_student in the "
+                                                 "planner's arbitrary order averages the orders (ThreeBoxes 3->2: "
+                                                 "about half the steps came each way), as CEM's elites do")
     match_intermediate: bool = Field(False, description="multiple shooting: student step h is matched to the "
                                                         "teacher's state at the same fraction of its demo, not "
                                                         "only to the final state")
@@ -126,7 +127,6 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
     mean = std = None
     steps = horizon if cfg.mode == "open_loop" else min(cfg.planning_horizon, horizon)
     population, iterations = cfg.population(task, steps)
-    ordered = env.action_space.sorted_pickers if cfg.sort_pickers else np.asarray
     while len(executed) < horizon:
         t = len(executed)
         steps = min(steps, horizon - t)
@@ -137,18 +137,19 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
                               pick_weight=cfg.cost.pick_weight, place_height_weight=cfg.cost.place_height_weight,
                               bounds=(env.action_space.low, env.action_space.high))
         plan = optimize(cfg.optimizer, lambda a: model.costs(start, a, objective), steps, action_dim, population,
-                        iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify))
+                        iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify),
+                        canonical=env.action_space.sorted_pickers if cfg.sort_pickers else None)
         result.evaluations += plan.evaluations
         result.plan_costs.append(plan.cost)
         if cfg.mode == "open_loop":
-            executed.extend(ordered(plan.actions))
+            executed.extend(plan.actions)
             break
         if cfg.candidates_to_verify:
-            action, particles, tried = _verified_step(env, model, start, ordered(plan.ranked[:, :1]), goals[t],
+            action, particles, tried = _verified_step(env, model, start, plan.ranked[:, :1], goals[t],
                                                       cfg.verify_tolerance)
             result.tried.append(tried)
         else:
-            action = ordered(plan.actions[0])
+            action = plan.actions[0]
             particles = env.step(action).observation["particles"]
         executed.append(action)
         mean, std = _shifted(plan.mean, plan.std, cfg)

@@ -25,6 +25,10 @@ from pydantic import BaseModel, ConfigDict, Field
 CostFn = Callable[[np.ndarray], np.ndarray]
 """(P, H, A) candidate action sequences -> (P,) costs."""
 
+Canonical = Callable[[np.ndarray], np.ndarray]
+"""(P, H, A) candidates -> the same candidates, each in one chosen form of the ones that act alike
+(e.g. its pickers in pick order)."""
+
 
 class _Optimizer(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -73,10 +77,15 @@ class Plan:
 
 def optimize(cfg: OptimizerConfig, cost: CostFn, horizon: int, action_dim: int, population: int, iterations: int,
              rng: np.random.Generator, mean: np.ndarray | None = None, std: np.ndarray | None = None,
-             keep: int = 1) -> Plan:
+             keep: int = 1, canonical: Canonical | None = None) -> Plan:
     """Run `cfg`'s optimizer for `iterations` rounds of `population` candidates. `mean`/`std`
     (H, A) warm-start the search distribution; they default to 0 and ``cfg.init_std``. The plan
-    ranks the ``keep`` best candidates (a caller that verifies steps tries them in order)."""
+    ranks the ``keep`` best candidates (a caller that verifies steps tries them in order).
+
+    ``canonical`` puts every sample in one form before it is scored and the distribution refit:
+    where several actions do the same (interchangeable pickers), elites that found one solution
+    in different forms would otherwise be averaged into none of them. CMA-ES is told its own
+    samples (it cannot follow a reordering) with the costs of their canonical forms."""
     if population < 1 or iterations < 1:
         raise ValueError(f"need population >= 1 and iterations >= 1, got {population} and {iterations}")
     shape = (horizon, action_dim)
@@ -86,7 +95,11 @@ def optimize(cfg: OptimizerConfig, cost: CostFn, horizon: int, action_dim: int, 
     if keep < 1:
         raise ValueError(f"keep must be at least 1, got {keep}")
     run = {"cem": _cem, "mppi": _mppi, "cmaes": _cmaes, "random": _random}[cfg.name]
-    return run(cfg, cost, shape, population, iterations, rng, mean, std, _Best(keep))
+    return run(cfg, cost, shape, population, iterations, rng, mean, std, _Best(keep), canonical or _as_is)
+
+
+def _as_is(samples: np.ndarray) -> np.ndarray:
+    return samples
 
 
 class _Best:
@@ -117,10 +130,11 @@ def _gaussian(rng: np.random.Generator, mean: np.ndarray, std: np.ndarray, popul
     return np.clip(mean + std * rng.standard_normal((population, *mean.shape)), -1.0, 1.0)
 
 
-def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
+def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best,
+         canonical: Canonical) -> Plan:
     n_elite = max(1, int(round(cfg.elite_fraction * population)))
     for _ in range(iterations):
-        samples = _gaussian(rng, mean, std, population)
+        samples = canonical(_gaussian(rng, mean, std, population))
         costs = np.asarray(cost(samples), dtype=float)
         best.offer(samples, costs)
         elites = samples[np.argsort(costs, kind="stable")[:n_elite]]
@@ -128,12 +142,14 @@ def _cem(cfg: CEMConfig, cost: CostFn, shape, population, iterations, rng, mean,
     return best.plan(mean, std)
 
 
-def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
+def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best,
+          canonical: Canonical) -> Plan:
     """The noise stays fixed, so the samples never concentrate: the current mean is scored as
     one of them (it is what MPPI would execute)."""
     for _ in range(iterations):
         samples = _gaussian(rng, mean, std, population)
         samples[0] = np.clip(mean, -1.0, 1.0)
+        samples = canonical(samples)
         costs = np.asarray(cost(samples), dtype=float)
         best.offer(samples, costs)
         scale = cfg.temperature * max(float(costs.std()), 1e-12)
@@ -143,7 +159,8 @@ def _mppi(cfg: MPPIConfig, cost: CostFn, shape, population, iterations, rng, mea
     return best.plan(mean, std)
 
 
-def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
+def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best,
+           canonical: Canonical) -> Plan:
     """Candidates are clipped into the box to be scored; CMA-ES is told the unclipped ones with a
     quadratic penalty on the clipping (cma's own bound handling adapts too slowly for the few
     iterations a conversion budget allows)."""
@@ -154,16 +171,17 @@ def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, m
     es = cma.CMAEvolutionStrategy(mean.ravel(), float(std.mean()), options)
     for _ in range(iterations):
         flat = np.asarray(es.ask())
-        inside = np.clip(flat, -1.0, 1.0)
-        costs = np.asarray(cost(inside.reshape(len(flat), *shape)), dtype=float)
-        best.offer(inside.reshape(len(flat), *shape), costs)
-        es.tell(list(flat), list(costs + cfg.bound_penalty * ((flat - inside) ** 2).sum(axis=1)))
+        inside = canonical(np.clip(flat, -1.0, 1.0).reshape(len(flat), *shape))
+        costs = np.asarray(cost(inside), dtype=float)
+        best.offer(inside, costs)
+        es.tell(list(flat), list(costs + cfg.bound_penalty * ((flat - np.clip(flat, -1.0, 1.0)) ** 2).sum(axis=1)))
     final_mean = np.clip(np.asarray(es.mean), -1.0, 1.0).reshape(shape)
     return best.plan(final_mean, np.maximum(np.asarray(es.stds).reshape(shape), cfg.min_std))
 
 
-def _random(cfg: RandomConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best) -> Plan:
+def _random(cfg: RandomConfig, cost: CostFn, shape, population, iterations, rng, mean, std, best: _Best,
+            canonical: Canonical) -> Plan:
     for _ in range(iterations):
-        samples = rng.uniform(-1.0, 1.0, (population, *shape))
+        samples = canonical(rng.uniform(-1.0, 1.0, (population, *shape)))
         best.offer(samples, np.asarray(cost(samples), dtype=float))
     return best.plan(mean, std)
