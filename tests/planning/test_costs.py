@@ -53,7 +53,7 @@ def test_the_pick_term_is_the_distance_from_each_pick_to_the_nearest_particle():
     picks = torch.tensor([[0.9, 0.3, 0.0], [2.5, 0.0, 0.0]]) / 4.0  # normalized: world = 4 * u
     actions = torch.cat([picks, torch.zeros(2, 3)], dim=-1)[None]  # (1, 2, 6)
     d = pick_distances(before, actions, low, high)
-    torch.testing.assert_close(d, torch.tensor([[math.hypot(0.1, 0.3), 0.5]]))
+    torch.testing.assert_close(d, torch.tensor([[[math.hypot(0.1, 0.3)], [0.5]]]))  # (P, H, k)
 
 
 def test_an_objective_adds_the_weighted_pick_term_to_the_goal_distance():
@@ -83,3 +83,27 @@ def test_the_place_term_is_the_mean_place_height_above_the_floor_and_prefers_set
                           place_height_weight=1.0)
     costs = objective.cost(start, predicted, drops)
     torch.testing.assert_close(costs, torch.tensor([0.0, 0.15]))
+
+
+def test_the_grasp_term_prices_each_picker_that_grasps():
+    """Two pickers over two steps: a pick within the radius of a particle costs the weight times
+    the share of pickers that grasp; a pick beyond it costs nothing."""
+    start = torch.tensor([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0]])
+    predicted = start.expand(3, 2, 2, 3).clone()
+    near, far = [0.52, 0.0, 0.0], [0.0, 0.8, 0.0]  # 2 cm from a particle; 80 cm from both
+    place = [0.0, 0.0, 0.0]
+
+    def action(p0, p1):
+        return p0 + p1 + place + place
+
+    actions = torch.tensor([[action(near, near), action(near, far)],    # 2 of 2, then 1 of 2 grasp
+                            [action(far, far), action(far, far)],       # nothing grasps
+                            [action(near, far), action(far, far)]])     # 1 of 2, then none
+    bounds = (np.full(3, -1.0), np.full(3, 1.0))
+    objective = Objective(start.numpy()[None].repeat(2, 0), np.ones(2), "l2", bounds=bounds, grasp_weight=0.1,
+                          grasp_radius=0.05)
+    torch.testing.assert_close(objective.cost(start, predicted, actions).double(),
+                               torch.tensor([0.1 * 1.5, 0.0, 0.1 * 0.5], dtype=torch.float64))
+    with pytest.raises(ValueError, match="grasp radius"):
+        Objective(start.numpy()[None], np.ones(1), "l2", bounds=bounds, grasp_weight=0.1).cost(
+            start, predicted[:, :1], actions[:, :1])

@@ -97,6 +97,30 @@ def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_e
         np.testing.assert_array_equal(outcomes[0], outcomes[1])
 
 
+def test_parked_pickers_are_the_ones_that_grasp_nothing_and_change_no_outcome(make_small_env):
+    for task in ("three_boxes", "cloth_fold"):
+        env = make_small_env(task, num_pickers=2)
+        variant = env.sampler(0)
+        env.reset(variant)
+        objects = env.task.grasp_candidates(env.physics)[0]
+        grasping = objects[0] + np.array([0.01, -0.01, 0.02])
+        out_of_reach = 0.5 * (env.action_space.low + env.action_space.high)
+        out_of_reach[2] = env.action_space.high[2]  # above everything, beyond the grasp radius
+        places = np.stack([objects[0] + np.array([0.0, 0.05, 0.0]), objects[-1]])
+        action = env.action_space.encode(np.stack([grasping, out_of_reach]), places)
+        parked = env.park_idle(action)
+        picks, parked_places = env.action_space.decode(parked)
+        idle = env.task.idle_point(env.physics)
+        np.testing.assert_allclose(picks, [grasping, idle], atol=1e-12)
+        np.testing.assert_allclose(parked_places, [places[0], idle], atol=1e-12)
+        assert np.linalg.norm(objects - idle, axis=1).min() > env.task.cfg.pickers.grasp_radius
+        outcomes = []
+        for a in (action, parked):
+            env.reset(variant)
+            outcomes.append(env.step(a).observation["particles"])
+        np.testing.assert_allclose(outcomes[0], outcomes[1], atol=1e-9)
+
+
 def test_picker_grasping_nothing_changes_nothing(make_small_env):
     for task in ("cloth_fold", "three_boxes"):
         env = make_small_env(task, num_pickers=2)

@@ -21,6 +21,7 @@ BOXES_ORACLE = """
         pickers: 1
         demos_per_shard: 1
         keep_threshold: 0.5
+        park_idle_pickers: true
         planner: {budget: 240, iterations: 2}
     """
 
@@ -57,12 +58,15 @@ def test_convert_shards_resimulates_logs_every_attempt_and_keeps_the_good_ones(t
         for action in a.actions:
             env.step(action.astype(np.float64))
         assert env.normalized_performance() == pytest.approx(a.final_normalized_performance, abs=1e-4)
-    # every pick that grasps a box lies on it (snap_picks): the planner's sampling noise is gone
+    # every pick that grasps a box lies on it (snap_picks), every other one picks and places at a
+    # corner of the action bounds (park_idle_pickers): the planner's sampling noise is gone
+    low, high = env.action_space.low, env.action_space.high
     for e in attempts:
         for t, action in enumerate(e.actions):
-            pick = env.action_space.decode(action.astype(np.float64))[0][0]
+            (pick,), (place,) = env.action_space.decode(action.astype(np.float64))
             nearest = np.linalg.norm(e.objects[t] - pick, axis=1).min()
-            assert nearest < 1e-5 or nearest > 0.05, (e.index, t, nearest)
+            corner = np.all(np.isclose(pick, low, atol=1e-6) | np.isclose(pick, high, atol=1e-6))
+            assert nearest < 1e-5 or (corner and np.allclose(place, pick, atol=1e-6)), (e.index, t, nearest)
 
 
 BOXES_LEARNED = """

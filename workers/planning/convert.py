@@ -135,6 +135,7 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
         start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))
         objective = Objective(goals[t:t + steps], step_weights(cfg.cost.steps, steps), cfg.cost.distance,
                               pick_weight=cfg.cost.pick_weight, place_height_weight=cfg.cost.place_height_weight,
+                              grasp_weight=cfg.cost.grasp_weight, grasp_radius=env.task.cfg.pickers.grasp_radius,
                               bounds=(env.action_space.low, env.action_space.high))
         plan = optimize(cfg.optimizer, lambda a: model.costs(start, a, objective), steps, action_dim, population,
                         iterations, rng, mean, std, keep=max(1, cfg.candidates_to_verify),

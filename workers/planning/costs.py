@@ -34,6 +34,11 @@ class CostConfig(BaseModel):
                                                               "steps, averaged over pickers: of plans the model "
                                                               "scores alike, the one that sets the object down "
                                                               "instead of dropping it from wherever it sampled")
+    grasp_weight: float = Field(0.0, ge=0, description="adds this times the share of pickers whose pick lies within "
+                                                       "the grasp radius of the object, summed over steps: a fixed "
+                                                       "price per grasp, so a picker is not sent back to move a placed "
+                                                       "object by less than the price buys (a learned policy copies "
+                                                       "such small corrections badly); 0: free")
 
 
 def step_weights(steps: Steps, horizon: int) -> np.ndarray:
@@ -57,12 +62,12 @@ def trajectory_cost(predicted: torch.Tensor, goals: torch.Tensor, weights: torch
 
 
 def pick_distances(before: torch.Tensor, actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-    """States before each step (P, H, N, 3) and normalized actions (P, H, 6k) -> (P, H): the mean
-    over pickers of the distance from the pick point (decoded into the task frame by the action
-    bounds ``low``/``high``, clipped as the simulator clips) to the nearest particle."""
+    """States before each step (P, H, N, 3) and normalized actions (P, H, 6k) -> (P, H, k): per
+    picker the distance from its pick point (decoded into the task frame by the action bounds
+    ``low``/``high``, clipped as the simulator clips) to the nearest particle."""
     p, h = actions.shape[:2]
     picks, _ = action_points(actions, low, high)
-    return torch.cdist(picks.flatten(0, 1), before.flatten(0, 1)).min(dim=-1).values.mean(dim=-1).reshape(p, h)
+    return torch.cdist(picks.flatten(0, 1), before.flatten(0, 1)).min(dim=-1).values.reshape(p, h, -1)
 
 
 def place_heights(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:

@@ -44,6 +44,8 @@ class Objective:
     pick_weight: float = 0.0  # times the summed distance of the picks to the object (CostConfig.pick_weight)
     bounds: tuple[np.ndarray, np.ndarray] | None = None  # the action space's (low, high): needed by both weights
     place_height_weight: float = 0.0  # times the summed place heights (CostConfig.place_height_weight)
+    grasp_weight: float = 0.0  # times the summed shares of pickers that grasp (CostConfig.grasp_weight)
+    grasp_radius: float | None = None  # m, the pickers' grasp radius: needed by grasp_weight
 
     def cost(self, start: torch.Tensor, predicted: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Start state (N, 3), predicted states (P, H, N, 3) and their actions (P, H, A), all on one
@@ -51,14 +53,20 @@ class Objective:
         goals = torch.as_tensor(self.goals, dtype=predicted.dtype, device=predicted.device)
         weights = torch.as_tensor(self.weights, dtype=predicted.dtype, device=predicted.device)
         total = trajectory_cost(predicted, goals, weights, self.distance)
-        if not (self.pick_weight or self.place_height_weight):
+        if not (self.pick_weight or self.place_height_weight or self.grasp_weight):
             return total
         if self.bounds is None:
-            raise ValueError("an objective with a pick_weight or place_height_weight needs the action bounds")
+            raise ValueError("an objective with a pick, place height or grasp weight needs the action bounds")
+        if self.grasp_weight and self.grasp_radius is None:
+            raise ValueError("an objective with a grasp_weight needs the grasp radius")
         low, high = (torch.as_tensor(b, dtype=predicted.dtype, device=predicted.device) for b in self.bounds)
-        if self.pick_weight:
+        if self.pick_weight or self.grasp_weight:
             before = torch.cat([start.expand(predicted.shape[0], 1, *start.shape), predicted[:, :-1]], dim=1)
-            total = total + self.pick_weight * pick_distances(before, actions, low, high).sum(dim=-1)
+            picks = pick_distances(before, actions, low, high)
+            total = total + self.pick_weight * picks.mean(dim=-1).sum(dim=-1)
+            if self.grasp_weight:
+                grasps = (picks <= self.grasp_radius).to(picks.dtype)
+                total = total + self.grasp_weight * grasps.mean(dim=-1).sum(dim=-1)
         if self.place_height_weight:
             total = total + self.place_height_weight * place_heights(actions, low, high).sum(dim=-1)
         return total

@@ -75,6 +75,11 @@ class PickPlaceEnv(dm_env.Environment):
         """``action`` with its picks on what they grasp from the current state (same outcome)."""
         return self.task.snap_picks(action, self.physics)
 
+    def park_idle(self, action) -> np.ndarray:
+        """``action`` with its pickers that grasp nothing from the current state at the idle point
+        (same outcome)."""
+        return self.task.park_idle(action, self.physics)
+
     def observation_spec(self) -> collections.OrderedDict:
         out = collections.OrderedDict()
         for key, value in self.task.get_observation(self.physics).items():

@@ -58,6 +58,9 @@ class ConvertConfig(StageConfig):
     snap_picks: bool = Field(True, description="D_student's pick points are moved onto what they grasp (the "
                                                "pickers snap there anyway: the same outcome), so a policy learns "
                                                "where to pick, not the planner's sampling noise around it")
+    park_idle_pickers: bool = Field(False, description="D_student's pickers that grasp nothing pick and place at "
+                                                       "the task's idle point (the same outcome), so a policy learns "
+                                                       "one idle action, not the planner's samples out of reach")
     images: bool = Field(True, description="log the camera image of every state")
     step_seconds: float = Field(1.0, gt=0, description="log time between states in the MCAP files")
     seed: int = Field(0, description="seeds the optimizers, with the experiment seed and the demo index")
@@ -211,6 +214,10 @@ class _Logs:
         for action in conversion.actions:
             if self.c.snap_picks:
                 action = env.snap_picks(action)
+            if self.c.park_idle_pickers:
+                action = env.park_idle(action)
+            if self.c.planner.sort_pickers:
+                action = env.action_space.sorted_pickers(action)  # snapped and parked picks may change the order
             ts = env.step(action)
             steps.append(dict(action=action, reward=float(ts.reward), performance=env.performance(),
                               normalized_performance=env.normalized_performance()))

@@ -8,6 +8,7 @@ performance metric (the reward) from the physics. Subclasses fill in the task-sp
 from __future__ import annotations
 
 import collections
+import itertools
 from abc import abstractmethod
 
 import numpy as np
@@ -100,6 +101,31 @@ class PickPlaceTask(control.Task):
         _, starts, _ = self.pick_and_place.grasps(physics, picks)
         inside = self.action_space.contains(starts)  # a point the action space cannot say stays as it was
         return self.action_space.encode(np.where(inside[:, None], starts, picks), places)
+
+    def idle_point(self, physics: SimPhysics) -> np.ndarray:
+        """The corner of the action bounds farthest from anything graspable (beyond the grasp
+        radius): a picker that picks and places there changes nothing."""
+        space = self.action_space
+        candidates, _ = self.grasp_candidates(physics)
+        corners = np.array(list(itertools.product(*zip(space.low, space.high))))
+        dist = np.min(np.linalg.norm(corners[:, None, :] - candidates[None, :, :], axis=2), axis=1)
+        if dist.max() <= self.cfg.pickers.grasp_radius:
+            raise RuntimeError("no point of the action bounds is out of every graspable's reach")
+        return corners[int(np.argmax(dist))]
+
+    def park_idle(self, action, physics: SimPhysics) -> np.ndarray:
+        """The same action with every picker that would grasp nothing from the current state
+        picking and placing at the idle point instead. Such a picker changes nothing wherever it
+        goes, so the outcome is the same; a dataset of parked actions shows one idle action, not
+        whatever point out of reach the planner happened to sample (which a policy copying it
+        imprecisely may bring within reach)."""
+        picks, places = self.action_space.decode(action)
+        grasped, _, _ = self.pick_and_place.grasps(physics, picks)
+        idle = np.array([g is None for g in grasped])[:, None]
+        if idle.any():
+            point = self.idle_point(physics)
+            picks, places = np.where(idle, point, picks), np.where(idle, point, places)
+        return self.action_space.encode(picks, places)
 
     def action_spec(self, physics: SimPhysics) -> specs.BoundedArray:
         return self.action_space.spec()
