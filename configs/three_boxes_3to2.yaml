@@ -28,9 +28,7 @@ stages:
     planner:
       budget: 30000         # 8 CEM iterations place each box to ~1 cm (2 iterations: ~1.6 cm)
       iterations: 8
-      cost: {place_height_weight: 0.3,   # set boxes down: one place height for the policy to learn
-             grasp_weight: 0.01}         # no going back to a placed box for less than ~1 cm (README)
-    park_idle_pickers: true   # a picker with nothing to do shows one idle action in D_student
+      cost: {place_height_weight: 0.3}   # set boxes down: one place height for the policy to learn
   dmfd:
     pickers: 2
     pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
