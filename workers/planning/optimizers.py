@@ -171,10 +171,11 @@ def _cmaes(cfg: CMAESConfig, cost: CostFn, shape, population, iterations, rng, m
     es = cma.CMAEvolutionStrategy(mean.ravel(), float(std.mean()), options)
     for _ in range(iterations):
         flat = np.asarray(es.ask())
-        inside = canonical(np.clip(flat, -1.0, 1.0).reshape(len(flat), *shape))
+        clipped = np.clip(flat, -1.0, 1.0)
+        inside = canonical(clipped.reshape(len(flat), *shape))
         costs = np.asarray(cost(inside), dtype=float)
         best.offer(inside, costs)
-        es.tell(list(flat), list(costs + cfg.bound_penalty * ((flat - np.clip(flat, -1.0, 1.0)) ** 2).sum(axis=1)))
+        es.tell(list(flat), list(costs + cfg.bound_penalty * ((flat - clipped) ** 2).sum(axis=1)))
     final_mean = np.clip(np.asarray(es.mean), -1.0, 1.0).reshape(shape)
     return best.plan(final_mean, np.maximum(np.asarray(es.stds).reshape(shape), cfg.min_std))
 

@@ -216,8 +216,8 @@ class _Logs:
                 action = env.snap_picks(action)
             if self.c.park_idle_pickers:
                 action = env.park_idle(action)
-            if self.c.planner.sort_pickers:
-                action = env.action_space.sorted_pickers(action)  # snapped and parked picks may change the order
+                if self.c.planner.sort_pickers:
+                    action = env.action_space.sorted_pickers(action)  # the idle point may lie either side
             ts = env.step(action)
             steps.append(dict(action=action, reward=float(ts.reward), performance=env.performance(),
                               normalized_performance=env.normalized_performance()))
