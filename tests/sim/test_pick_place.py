@@ -76,12 +76,26 @@ def test_one_picker_setting_down_early_leaves_the_others_carrying(make_small_env
     assert np.linalg.norm(after[2] - places[1]) < 0.01
 
 
+def _two_pickers_at_the_start(make_small_env, task):
+    """A two-picker env of ``task`` reset to its first variant, and what can be grasped there."""
+    env = make_small_env(task, num_pickers=2)
+    variant = env.sampler(0)
+    env.reset(variant)
+    return env, variant, env.task.grasp_candidates(env.physics)[0]
+
+
+def _one_step_outcomes(env, variant, *actions):
+    """The particles after each action, each taken from ``variant``'s start."""
+    outcomes = []
+    for a in actions:
+        env.reset(variant)
+        outcomes.append(env.step(a).observation["particles"])
+    return outcomes
+
+
 def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_env):
     for task in ("three_boxes", "cloth_fold"):
-        env = make_small_env(task, num_pickers=2)
-        variant = env.sampler(0)
-        env.reset(variant)
-        objects = env.task.grasp_candidates(env.physics)[0]
+        env, variant, objects = _two_pickers_at_the_start(make_small_env, task)
         near = objects[0] + np.array([0.01, -0.01, 0.02])  # inside the grasp sphere of objects[0]
         nowhere = env.action_space.high  # nothing within reach: left as it is
         places = np.stack([objects[0] + np.array([0.0, 0.05, 0.0]), nowhere * 0.9])
@@ -90,19 +104,12 @@ def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_e
         picks, snapped_places = env.action_space.decode(snapped)
         np.testing.assert_allclose(picks, [objects[0], nowhere], atol=1e-12)
         np.testing.assert_allclose(snapped_places, places, atol=1e-12)
-        outcomes = []
-        for a in (action, snapped):
-            env.reset(variant)
-            outcomes.append(env.step(a).observation["particles"])
-        np.testing.assert_array_equal(outcomes[0], outcomes[1])
+        np.testing.assert_array_equal(*_one_step_outcomes(env, variant, action, snapped))
 
 
 def test_parked_pickers_are_the_ones_that_grasp_nothing_and_change_no_outcome(make_small_env):
     for task in ("three_boxes", "cloth_fold"):
-        env = make_small_env(task, num_pickers=2)
-        variant = env.sampler(0)
-        env.reset(variant)
-        objects = env.task.grasp_candidates(env.physics)[0]
+        env, variant, objects = _two_pickers_at_the_start(make_small_env, task)
         grasping = objects[0] + np.array([0.01, -0.01, 0.02])
         out_of_reach = 0.5 * (env.action_space.low + env.action_space.high)
         out_of_reach[2] = env.action_space.high[2]  # above everything, beyond the grasp radius
@@ -114,11 +121,7 @@ def test_parked_pickers_are_the_ones_that_grasp_nothing_and_change_no_outcome(ma
         np.testing.assert_allclose(picks, [grasping, idle], atol=1e-12)
         np.testing.assert_allclose(parked_places, [places[0], idle], atol=1e-12)
         assert np.linalg.norm(objects - idle, axis=1).min() > env.task.cfg.pickers.grasp_radius
-        outcomes = []
-        for a in (action, parked):
-            env.reset(variant)
-            outcomes.append(env.step(a).observation["particles"])
-        np.testing.assert_allclose(outcomes[0], outcomes[1], atol=1e-9)
+        np.testing.assert_allclose(*_one_step_outcomes(env, variant, action, parked), atol=1e-9)
 
 
 def test_picker_grasping_nothing_changes_nothing(make_small_env):
