@@ -124,6 +124,18 @@ def test_parked_pickers_are_the_ones_that_grasp_nothing_and_change_no_outcome(ma
         np.testing.assert_allclose(*_one_step_outcomes(env, variant, action, parked), atol=1e-9)
 
 
+def test_the_idle_point_stays_on_one_top_corner_as_the_boxes_move(make_small_env):
+    env = make_small_env("three_boxes", num_pickers=1)
+    space, pickers = env.action_space, env.task.cfg.pickers
+    points = []
+    for seed in range(6):
+        env.reset(env.sampler(seed))
+        points.append(env.task.idle_point(env.physics))
+        objects = env.task.objects(env.physics)
+        assert np.linalg.norm(objects - points[-1], axis=1).min() > pickers.grasp_radius + pickers.idle_clearance
+    np.testing.assert_array_equal(points, np.tile([space.low[0], space.low[1], space.high[2]], (6, 1)))
+
+
 def test_picker_grasping_nothing_changes_nothing(make_small_env):
     for task in ("cloth_fold", "three_boxes"):
         env = make_small_env(task, num_pickers=2)

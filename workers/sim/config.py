@@ -53,6 +53,9 @@ class PickerConfig(_Frozen):
 
     speed: float = Field(0.3, gt=0, description="m/s, picker speed while holding something")
     grasp_radius: float = Field(0.06, gt=0, description="m, nearest particle/box within this")
+    idle_clearance: float = Field(
+        0.05, ge=0, description="m beyond the grasp radius that the idle point keeps from everything graspable"
+    )
     lift_height: float = Field(0.1, ge=0, description="m, carry height above the highest of pick, place and any obstacle crossed")
     settle_time_max: float = Field(1.5, ge=0, description="s of simulated time to let things settle after release")
     settle_speed: float = Field(0.05, gt=0, description="m/s; settling stops once the settle_quantile of particle speeds is slower")

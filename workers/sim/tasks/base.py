@@ -103,15 +103,21 @@ class PickPlaceTask(control.Task):
         return self.action_space.encode(np.where(inside[:, None], starts, picks), places)
 
     def idle_point(self, physics: SimPhysics) -> np.ndarray:
-        """The corner of the action bounds farthest from anything graspable (beyond the grasp
-        radius): a picker that picks and places there changes nothing."""
+        """A corner of the action bounds out of every graspable's reach: a picker that picks and
+        places there changes nothing. The first corner in a fixed order (top ones first) that is
+        ``idle_clearance`` beyond the grasp radius, so the point stays put as things move; a policy
+        copying parked pickers then learns one idle action, not a jump between near-tied corners.
+        Only when no corner is that clear, the one farthest from everything graspable."""
         space = self.action_space
         candidates, _ = self.grasp_candidates(physics)
         corners = np.array(list(itertools.product(*zip(space.low, space.high))))
+        corners = corners[np.argsort(-corners[:, 2], kind="stable")]
         dist = np.min(np.linalg.norm(corners[:, None, :] - candidates[None, :, :], axis=2), axis=1)
-        if dist.max() <= self.cfg.pickers.grasp_radius:
+        radius = self.cfg.pickers.grasp_radius
+        if dist.max() <= radius:
             raise RuntimeError("no point of the action bounds is out of every graspable's reach")
-        return corners[int(np.argmax(dist))]
+        clear = np.flatnonzero(dist > radius + self.cfg.pickers.idle_clearance)
+        return corners[clear[0] if clear.size else int(np.argmax(dist))]
 
     def park_idle(self, action, physics: SimPhysics) -> np.ndarray:
         """The same action with every picker that would grasp nothing from the current state
