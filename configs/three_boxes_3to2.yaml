@@ -25,6 +25,7 @@ stages:
     epochs: 200
   convert:
     demos_per_shard: 100
+    park_idle_pickers: true   # spare pickers logged at one idle point, not where the planner left them (see README)
     planner:
       budget: 30000         # 8 CEM iterations place each box to ~1 cm (2 iterations: ~1.6 cm)
       iterations: 8
