@@ -25,6 +25,19 @@ from workers.runtime import WorkerSettings, worker_main
 log = logging.getLogger("mail.embedded")
 
 
+def oversubscribed_stages(resolved: list, workers: int, cores: int) -> list[str]:
+    """Stages whose pinned `torch_threads`, times the sweep points the local workers can run side
+    by side, exceed the cores. A worker's own share of the cores only applies where a stage pins
+    nothing; two dmfd jobs of two threads each on two cores thrash (57 min each, 11 alone)."""
+    side_by_side = min(workers, len(resolved))
+    if side_by_side < 2:
+        return []
+    names = sorted({name for r in resolved for name in r.experiment.stages})
+    pinned = {name: max((getattr(r.experiment.stages.get(name), "torch_threads", None) or 0) for r in resolved)
+              for name in names}
+    return [name for name, threads in pinned.items() if threads * side_by_side > cores]
+
+
 def run_embedded(
     resolved: list,
     *,
@@ -40,6 +53,10 @@ def run_embedded(
     first in every worker process (tests use it to register their own stage kinds)."""
     console = console or Console(stderr=True)
     n_workers = workers or os.cpu_count() or 1
+    for name in oversubscribed_stages(resolved, n_workers, os.cpu_count() or 1):
+        console.print(f"[yellow]warning: stages.{name}.torch_threads pins more threads than the {os.cpu_count()} "
+                      f"cores can give {min(n_workers, len(resolved))} sweep points side by side; set "
+                      f"stages.{name}.torch_threads=1 (or fewer --workers)[/yellow]")
     endpoint = free_tcp_endpoint()
     settings = OrchestratorSettings(artifacts=artifacts, listen=[endpoint], prefix=prefix, recovery_grace_s=1.0)
     ctx = mp.get_context("spawn")
