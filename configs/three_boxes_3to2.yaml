@@ -9,7 +9,7 @@ env:
   horizon: 3
 stages:
   teacher_demos:
-    episodes: 800         # the paper has 100; the image policy gains from more (100: 0.58, 400: 0.885, 800: 0.904; see README)
+    episodes: 800         # the paper has 100; the image policy gains from more (parked: 400 0.885, 800 0.904; README)
     episodes_per_shard: 100
   random_data:
     pickers: 2
