@@ -53,8 +53,9 @@ def run_embedded(
     first in every worker process (tests use it to register their own stage kinds)."""
     console = console or Console(stderr=True)
     n_workers = workers or os.cpu_count() or 1
-    for name in oversubscribed_stages(resolved, n_workers, os.cpu_count() or 1):
-        console.print(f"[yellow]warning: stages.{name}.torch_threads pins more threads than the {os.cpu_count()} "
+    cores = os.cpu_count() or 1
+    for name in oversubscribed_stages(resolved, n_workers, cores):
+        console.print(f"[yellow]warning: stages.{name}.torch_threads pins more threads than the {cores} "
                       f"cores can give {min(n_workers, len(resolved))} sweep points side by side; set "
                       f"stages.{name}.torch_threads=1 (or fewer --workers)[/yellow]")
     endpoint = free_tcp_endpoint()
@@ -76,7 +77,7 @@ def run_embedded(
             console.print(f"[bold]runs:[/bold] {', '.join(run_ids)}  ([dim]artifacts {orch.store.root}, "
                           f"{n_workers} worker(s), logs {log_dir}[/dim])")
             ws = WorkerSettings(connect=[endpoint], prefix=prefix, artifacts=artifacts,
-                                torch_threads=max(1, (os.cpu_count() or 1) // n_workers))
+                                torch_threads=max(1, cores // n_workers))
             for i in range(n_workers):
                 p = ctx.Process(target=worker_main, args=(ws.model_dump_json(), prepare, str(log_dir / f"worker-{i}.log")),
                                 name=f"mail-worker-{i}")
