@@ -217,7 +217,7 @@ class _Logs:
             if self.c.park_idle_pickers:
                 action = env.park_idle(action)
                 if self.c.planner.sort_pickers:
-                    action = env.action_space.sorted_pickers(action)  # the idle point may lie either side
+                    action = env.action_space.sorted_pickers(action)  # a parked pick moves to the idle corner: re-order
             ts = env.step(action)
             steps.append(dict(action=action, reward=float(ts.reward), performance=env.performance(),
                               normalized_performance=env.normalized_performance()))
