@@ -16,7 +16,10 @@ stages:
     grasp_input: false   # told the grasp rule, fewer demos converted: all 20 attempts 0.311 vs 0.424 (README)
   convert:
     demos_per_shard: 5
-    planner: {iterations: 8}   # the paper's 15,000 interactions in 8 CEM iterations, not 2 (README: kept 0.51 vs 0.43)
+    planner:
+      iterations: 8          # the paper's 15,000 interactions in 8 CEM iterations, not 2 (README: kept 0.51 vs 0.43)
+      cost: {pick_weight: 1.0}   # else the first step picks in the air, where the model wrongly sees a fold (README)
+      verify_candidates: 32  # 20 demos: 0.623 with 32, 0.574 with the default 8
   dmfd: {env_steps: 3000}
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
