@@ -1,7 +1,7 @@
 """Seconds to convert one teacher demo at the paper's budgets: the population batched through
 the learned dynamics vs scored one candidate at a time (the reference's loop), side by side.
 
-    python tests/bench/convert_speed.py [--quick] [--model-dir DIR] [--resolution 16]
+    python tests/bench/convert_speed.py [--quick] [--repeats 3] [--model-dir DIR] [--resolution 16]
 
 For each cloth task, one teacher demo (the scripted 2-picker teacher) is converted for a
 1-picker student by CEM in MPC mode (student horizon 3, planning horizon 2: three plans per
@@ -12,7 +12,9 @@ each candidate rolled out by itself from the start state (encoded anew each time
 ``--loop-candidates`` of them are timed at each planned horizon and the time per candidate
 scaled to the demo's candidates of that horizon (scoring all of them one by one would take
 minutes); the loop's demo adds the same executing time as the batched one. Two speed-ups: of
-the whole demo, and of the scoring alone.
+the whole demo, and of the scoring alone. This machine's speed swings by half within an hour,
+so both sides count their fastest of ``--repeats``: the demo converted that many times, the
+loop's candidates timed in that many blocks.
 The model is the dynamics stage's default architecture, untrained (the weights do not change
 the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
 
@@ -71,9 +73,9 @@ class TimedModel:
 
 
 def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, horizon: int, candidates: int,
-                               seed: int) -> float:
+                               seed: int, blocks: int) -> float:
     """The reference's loop: one candidate sequence of ``horizon`` steps per model call, from the
-    start state."""
+    start state; the candidates are timed in ``blocks`` blocks and the fastest block counts."""
     model = predictor.model
     start = torch.as_tensor(states[0], dtype=torch.float32, device=predictor.device)
     rng = np.random.default_rng(seed)
@@ -84,10 +86,13 @@ def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray,
         def score(sequence: torch.Tensor) -> torch.Tensor:
             return objective.cost(start, model.rollout(start[None], sequence[None]), sequence[None])
         score(actions[0])  # warm-up
-        t0 = time.perf_counter()
-        for sequence in actions:
-            score(sequence)
-    return (time.perf_counter() - t0) / candidates
+        best = float("inf")
+        for block in actions.tensor_split(blocks):
+            t0 = time.perf_counter()
+            for sequence in block:
+                score(sequence)
+            best = min(best, (time.perf_counter() - t0) / len(block))
+    return best
 
 
 def main() -> None:
@@ -96,6 +101,8 @@ def main() -> None:
     ap.add_argument("--resolution", type=int, default=16)
     ap.add_argument("--model-dir", type=Path, help="a trained DryCloth dynamics stage's output (default: untrained)")
     ap.add_argument("--loop-candidates", type=int, help="candidates timed one at a time (default 1000, quick 200)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="conversions of the demo (the fastest counts), and blocks of the loop's candidates (likewise)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--seed", type=int, default=0)
@@ -117,11 +124,14 @@ def main() -> None:
             predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
         planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
-        model = TimedModel(LearnedModel(predictor))
+        runs = []
         with make_env(task_cfg, 1, seed=args.seed) as env:
-            conversion = convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed))
+            for _ in range(args.repeats):
+                model = TimedModel(LearnedModel(predictor))
+                runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed)), model))
+        conversion, model = min(runs, key=lambda run: run[0].seconds)
         executing = conversion.seconds - model.seconds
-        loop_scoring = sum(n * loop_seconds_per_candidate(predictor, states, h, loop_n, args.seed)
+        loop_scoring = sum(n * loop_seconds_per_candidate(predictor, states, h, loop_n, args.seed, args.repeats)
                            for h, n in model.candidates.items())
         loop = loop_scoring + executing
         print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
@@ -129,8 +139,9 @@ def main() -> None:
               f"{loop_scoring / model.seconds:>16.1f}x")
         if task == "dry_cloth":
             headline = conversion.seconds
-    print(f"(loop: {loop_n} candidates per planned horizon timed one per call, scaled to the demo's candidates, "
-          f"plus the same executing)")
+    print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} candidates per planned horizon timed "
+          f"one per call in {args.repeats} blocks, the fastest block's time per candidate scaled to the demo's "
+          f"candidates, plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 
 

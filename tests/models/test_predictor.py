@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 import torch
@@ -73,10 +75,23 @@ def test_default_chunk_is_sized_by_particles(tmp_path):
     assert DynamicsPredictor(model, chunk_size=7).chunk_size == 7
 
 
-def test_batches_come_one_at_a_time_and_make_up_the_rollout(predictor):
+def test_batches_are_scored_in_order_and_make_up_the_rollout(predictor):
     start, actions = population(predictor)  # 10 candidates in batches of 4
-    batches = list(predictor.iter_rollouts(start, actions))
+    batches = predictor.map_rollouts(start, actions, lambda chunk, predicted: (chunk.clone(), predicted.clone()))
     assert [len(chunk) for chunk, _ in batches] == [4, 4, 2]
-    assert not torch.is_inference_mode_enabled()  # the generator does not leak inference mode
+    assert not torch.is_inference_mode_enabled()  # scoring in inference mode does not leak out
     np.testing.assert_allclose(torch.cat([chunk for chunk, _ in batches]).numpy(), actions)
     np.testing.assert_allclose(torch.cat([p for _, p in batches]).numpy(), predictor.rollout(start, actions))
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_batches_side_by_side_on_threads_give_the_serial_result(predictor, threads):
+    start, actions = population(predictor, size=23)  # 6 batches of 4 (the last one 3)
+    predictor.threads = 1
+    serial = predictor.rollout(start, actions)
+    main_threads = torch.get_num_threads()
+    predictor.threads = threads
+    names = predictor.map_rollouts(start, actions, lambda *_: threading.current_thread().name)
+    assert all(name.startswith("dynamics") for name in names)  # they did run on the pool
+    np.testing.assert_allclose(predictor.rollout(start, actions), serial, atol=1e-6, rtol=1e-6)
+    assert torch.get_num_threads() == main_threads  # the pool's one-thread setting is its threads' own

@@ -48,12 +48,16 @@ def test_student_goals_final_only_or_matched_through_the_teacher_demo():
 
 
 def test_the_pick_term_is_the_distance_from_each_pick_to_the_nearest_particle():
-    before = torch.tensor([[[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], [[2.0, 0.0, 0.0], [3.0, 0.0, 0.0]]]])  # (1, 2, 2, 3)
+    start = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    predicted = torch.tensor([[[[2.0, 0.0, 0.0], [3.0, 0.0, 0.0]], [[9.0, 9.0, 9.0]] * 2]])  # (1, 2, 2, 3)
     low, high = torch.tensor([-4.0, -4.0, -4.0]), torch.tensor([4.0, 4.0, 4.0])
     picks = torch.tensor([[0.9, 0.3, 0.0], [2.5, 0.0, 0.0]]) / 4.0  # normalized: world = 4 * u
     actions = torch.cat([picks, torch.zeros(2, 3)], dim=-1)[None]  # (1, 2, 6)
-    d = pick_distances(before, actions, low, high)
+    d = pick_distances(start, predicted, actions, low, high)
+    # step 0 picks from the start, step 1 from the state after step 0 (not from the last state)
     torch.testing.assert_close(d, torch.tensor([[[math.hypot(0.1, 0.3)], [0.5]]]))  # (P, H, k)
+    torch.testing.assert_close(pick_distances(start, predicted[:, :1], actions[:, :1], low, high),
+                               torch.tensor([[[math.hypot(0.1, 0.3)]]]))  # one step: the start only
 
 
 def test_an_objective_adds_the_weighted_pick_term_to_the_goal_distance():

@@ -41,6 +41,11 @@ Loss = Literal["mse", "distance"]
 #: gradient finite where the error is zero, far below any error that matters.
 _DISTANCE_EPS = 1e-8
 
+#: A linear layer's output width is padded to a multiple of this for its matmul: MKL's sgemm
+#: with a narrow output is about twice as slow as with 16 columns on an AVX2 CPU (the carry
+#: head's last layer, 65,536 rows x 32 inputs: 6 outputs 2.35 ms median, 16 outputs 1.09 ms).
+MATMUL_ALIGN = 16
+
 WEIGHTS_FILE = "model.pt"
 CONFIG_FILE = "model.json"
 
@@ -86,6 +91,16 @@ class ModelConfig(BaseModel):
         return self.action_dim + (self.num_pickers if self.grasp_radius is not None else 0)
 
 
+def aligned_linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """``layer(x)``, its matmul padded with zero rows to ``MATMUL_ALIGN`` outputs (the extra
+    outputs are dropped: a view, so the caller copies what it keeps anyway)."""
+    pad = -layer.out_features % MATMUL_ALIGN
+    if not pad:
+        return layer(x)
+    bias = None if layer.bias is None else F.pad(layer.bias, (0, pad))
+    return F.linear(x, F.pad(layer.weight, (0, 0, 0, pad)), bias)[..., :layer.out_features]
+
+
 def _conv_length(length: int, kernel: int, stride: int, padding: int) -> int:
     return (length + 2 * padding - kernel) // stride + 1
 
@@ -107,8 +122,20 @@ class ParticleEncoder(nn.Module):
         self.out_dim = channels * length
 
     def forward(self, rel: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3) normalized positions -> (B, out_dim)."""
-        return self.net(rel.transpose(1, 2))
+        """(B, N, 3) normalized positions -> (B, out_dim).
+
+        Each Conv1d runs as a 2D convolution of height 1 on channels-last tensors: oneDNN then
+        convolves the positions as they lie in memory (transposed, they are that layout already)
+        instead of reordering to and from its blocked format around every layer. The encoder of
+        a 256-candidate batch of a 16x16 cloth on one thread: 25.6 -> 13.9 ms median."""
+        x = rel.transpose(1, 2).unsqueeze(2).contiguous(memory_format=torch.channels_last)
+        for layer in self.net:
+            if isinstance(layer, nn.Conv1d):
+                x = F.conv2d(x, layer.weight.unsqueeze(2), layer.bias, stride=(1, layer.stride[0]),
+                             padding=(0, layer.padding[0]))
+            else:
+                x = layer(x)
+        return x
 
 
 class Encoded(NamedTuple):
@@ -151,14 +178,19 @@ class ParticleHead(nn.Module):
         would grasp), (B, T, C) context (whether each picker holds anything is in it, when the
         model knows the grasp rule) -> the residual (B, T, N, 3) in [-1, 1] and, with
         ``carry``, the shares (B, T, N, k, 3)."""
-        # particle_in of [rel, grasp] as two products: rel may be one state shared by the whole
-        # population (leading dim 1), and is then multiplied once. The sums are in place: x is
-        # the size of the population times the particles.
+        # x is the size of the population times the particles: the sums are in place, and the
+        # bias rides on the per-candidate context instead of being copied into x first.
         w = self.particle_in.weight
-        x = F.linear(grasp, w[:, 3:], self.particle_in.bias)
-        x.add_(F.linear(rel, w[:, :3])).add_(self.context_in(context).unsqueeze(-2))
-        out = self.body(x)
-        # Contiguous copies first: torch's tanh and sigmoid on a strided slice of the 3 + 3k wide
+        if rel.shape[:-1] == grasp.shape[:-1]:
+            x = F.linear(torch.cat([rel, grasp], dim=-1), w)
+        else:  # one state shared by the whole population (leading dim 1): its product is made once
+            x = F.linear(grasp, w[:, 3:]).add_(F.linear(rel, w[:, :3]))
+        x.add_((self.context_in(context) + self.particle_in.bias).unsqueeze(-2))
+        *hidden, last = self.body
+        for layer in hidden:
+            x = layer(x)
+        out = aligned_linear(x, last)
+        # Contiguous copies first: torch's tanh and sigmoid on a strided slice of the (padded)
         # output run about 10x slower than on a dense tensor (they were a quarter of a CEM plan).
         residual = torch.tanh(out[..., :3].contiguous())
         share = torch.sigmoid(out[..., 3:].contiguous()).unflatten(-1, (self.num_pickers, 3)) if self.carry else None

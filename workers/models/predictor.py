@@ -10,14 +10,19 @@ activations stay in cache is faster than a big one (and memory stays bounded on 
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Iterator
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 import torch
 
 from workers.models.dynamics import DynamicsModel, load_model
+
+T = TypeVar("T")
 
 #: Candidate-particles per batch on the CPU: 256 candidates of a 16x16 cloth. Population 16,000,
 #: horizon 2, on this 2-core machine: 1.78 s at 256 candidates of 256 particles vs 2.25 s at 1,024;
@@ -43,16 +48,21 @@ def pick_device(device: str = "auto") -> torch.device:
 
 
 class DynamicsPredictor:
-    def __init__(self, model: DynamicsModel, chunk_size: int | None = None):
-        """``chunk_size``: candidates per batched call; None sizes it by ``auto_chunk_size``."""
+    def __init__(self, model: DynamicsModel, chunk_size: int | None = None, threads: int | None = None):
+        """``chunk_size``: candidates per batched call; None sizes it by ``auto_chunk_size``.
+        ``threads``: batches predicted side by side on the CPU, each on one thread; None is
+        torch's intra-op thread count at the time of the call (so a stage's ``torch_threads``
+        bounds it). On CUDA the batches go one after the other."""
         self.model = model.eval()
         self.device = next(model.parameters()).device
         self.chunk_size = chunk_size or auto_chunk_size(model.cfg.num_particles, self.device)
+        self.threads = threads
 
     @classmethod
-    def load(cls, directory: str | Path, device: str = "auto", chunk_size: int | None = None) -> DynamicsPredictor:
+    def load(cls, directory: str | Path, device: str = "auto", chunk_size: int | None = None,
+             threads: int | None = None) -> DynamicsPredictor:
         """From a dynamics stage's output directory (``model.pt`` + ``model.json``)."""
-        return cls(load_model(Path(directory), pick_device(device)), chunk_size=chunk_size)
+        return cls(load_model(Path(directory), pick_device(device)), chunk_size=chunk_size, threads=threads)
 
     @property
     def num_particles(self) -> int:
@@ -68,14 +78,15 @@ class DynamicsPredictor:
 
         NumPy in, NumPy out; a tensor in gives a tensor on this predictor's device (so a
         planner can score candidates there)."""
-        out = torch.cat([predicted for _, predicted in self.iter_rollouts(start_particles, actions)])
+        out = torch.cat(self.map_rollouts(start_particles, actions, lambda _, predicted: predicted))
         return out if isinstance(start_particles, torch.Tensor) else out.cpu().numpy()
 
-    def iter_rollouts(self, start_particles: np.ndarray | torch.Tensor,
-                      actions: np.ndarray | torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
-        """``rollout`` one batch at a time: (the batch's actions, its predictions) on this
-        predictor's device, the start state encoded once for all of them. A planner scores
-        each batch as it comes, so the whole population's predicted states never exist at once."""
+    def map_rollouts(self, start_particles: np.ndarray | torch.Tensor, actions: np.ndarray | torch.Tensor,
+                     score: Callable[[torch.Tensor, torch.Tensor], T]) -> list[T]:
+        """``rollout`` one batch at a time, each batch's actions and predictions (on this
+        predictor's device, under inference mode) handed to ``score``; its results in batch
+        order. The start state is encoded once for all of them. A planner scores each batch as
+        it is predicted, so the whole population's predicted states never exist at once."""
         start = torch.as_tensor(start_particles, dtype=torch.float32, device=self.device)
         acts = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         n = self.num_particles
@@ -85,10 +96,23 @@ class DynamicsPredictor:
             raise ValueError(f"actions must have shape (P, H, {self.action_dim}), got {tuple(acts.shape)}")
         with torch.inference_mode():
             encoded = self.model.encode(start[None])
-        for chunk in acts.split(self.chunk_size):
-            with torch.inference_mode():  # not held across the yield: the caller's code runs there
-                predicted = self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded)
-            yield chunk, predicted
+
+        def one(chunk: torch.Tensor) -> T:
+            with torch.inference_mode():  # thread-local: each batch enters it where it runs
+                return score(chunk, self.model.rollout(start.expand(len(chunk), -1, -1), chunk, encoded))
+
+        chunks = acts.split(self.chunk_size)
+        workers = min(self.threads or torch.get_num_threads(), len(chunks)) if self.device.type == "cpu" else 1
+        if workers <= 1:
+            return [one(chunk) for chunk in chunks]
+        return list(_single_threaded_pool(workers).map(one, chunks))
+
+
+@functools.cache
+def _single_threaded_pool(workers: int) -> ThreadPoolExecutor:
+    """Threads whose torch ops each run on one thread (torch's thread count is per thread), so
+    ``workers`` batches run side by side without oversubscribing the cores."""
+    return ThreadPoolExecutor(workers, thread_name_prefix="dynamics", initializer=torch.set_num_threads, initargs=(1,))
 
 
 def best_rollout_seconds(predictor: DynamicsPredictor, start: torch.Tensor, actions: torch.Tensor, repeats: int) -> float:

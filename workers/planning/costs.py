@@ -61,13 +61,18 @@ def trajectory_cost(predicted: torch.Tensor, goals: torch.Tensor, weights: torch
     return distances(predicted, goals, distance) @ weights
 
 
-def pick_distances(before: torch.Tensor, actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-    """States before each step (P, H, N, 3) and normalized actions (P, H, 6k) -> (P, H, k): per
-    picker the distance from its pick point (decoded into the task frame by the action bounds
-    ``low``/``high``, clipped as the simulator clips) to the nearest particle."""
-    p, h = actions.shape[:2]
+def pick_distances(start: torch.Tensor, predicted: torch.Tensor, actions: torch.Tensor, low: torch.Tensor,
+                   high: torch.Tensor) -> torch.Tensor:
+    """The start state (N, 3), the predicted states after each step (P, H, N, 3) and normalized
+    actions (P, H, 6k) -> (P, H, k): per picker the distance from its pick point (decoded into the
+    task frame by the action bounds ``low``/``high``, clipped as the simulator clips) to the
+    nearest particle of the state its step starts from. The first step's state is the one start
+    shared by the whole population, so its distances are one (P k, N) matrix, not P copies of it."""
     picks, _ = action_points(actions, low, high)
-    return torch.cdist(picks.flatten(0, 1), before.flatten(0, 1)).min(dim=-1).values.reshape(p, h, -1)
+    p, _, k, _ = picks.shape
+    first = torch.cdist(picks[:, 0].reshape(-1, 3), start, compute_mode="donot_use_mm_for_euclid_dist")
+    later = (predicted[:, :-1].unsqueeze(-2) - picks[:, 1:].unsqueeze(-3)).norm(dim=-1)  # (P, H-1, N, k)
+    return torch.cat([first.min(dim=-1).values.reshape(p, 1, k), later.min(dim=-2).values], dim=1)
 
 
 def place_heights(actions: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:

@@ -61,8 +61,7 @@ class Objective:
             raise ValueError("an objective with a grasp_weight needs the grasp radius")
         low, high = (torch.as_tensor(b, dtype=predicted.dtype, device=predicted.device) for b in self.bounds)
         if self.pick_weight or self.grasp_weight:
-            before = torch.cat([start.expand(predicted.shape[0], 1, *start.shape), predicted[:, :-1]], dim=1)
-            picks = pick_distances(before, actions, low, high)
+            picks = pick_distances(start, predicted, actions, low, high)
             total = total + self.pick_weight * picks.mean(dim=-1).sum(dim=-1)
             if self.grasp_weight:
                 grasps = (picks <= self.grasp_radius).to(picks.dtype)
@@ -89,8 +88,7 @@ class LearnedModel:
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         begin = torch.as_tensor(start.particles, dtype=torch.float32, device=self.predictor.device)
-        with torch.inference_mode():
-            out = [objective.cost(begin, predicted, chunk) for chunk, predicted in self.predictor.iter_rollouts(begin, actions)]
+        out = self.predictor.map_rollouts(begin, actions, lambda chunk, predicted: objective.cost(begin, predicted, chunk))
         return torch.cat(out).double().cpu().numpy()
 
     def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
