@@ -36,6 +36,7 @@ from torch import nn
 Architecture = Literal["cnn_lstm", "cnn", "lstm"]
 Head = Literal["carry", "particle", "dense"]
 Loss = Literal["mse", "distance"]
+CarryScope = Literal["patch", "grasped"]
 
 #: Squared position-scale units added under the distance loss's square root: keeps its
 #: gradient finite where the error is zero, far below any error that matters.
@@ -55,8 +56,8 @@ State = tuple[torch.Tensor, torch.Tensor] | None
 
 class ModelConfig(BaseModel):
     """Everything needed to rebuild a trained model: its shape and the normalization fitted on
-    its training data. The stage config holds the defaults; this has none (but ``grasp_radius``,
-    which older checkpoints lack), so a checkpoint always says exactly what it is."""
+    its training data. The stage config holds the defaults; this has none (but the fields that
+    older checkpoints lack), so a checkpoint always says exactly what it is."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -79,6 +80,15 @@ class ModelConfig(BaseModel):
         None, gt=0, description="m: the pickers' grasp radius, when the model is told the grasp rule (a picker holds "
                                 "the nearest particle within it, or nothing); None for a model that must learn it "
                                 "(and for checkpoints written before the field existed)")
+
+    carry_scope: CarryScope = Field(
+        "patch", description="which particles the carry head's share of the pick-to-place offset reaches: patch (any: "
+                             "a cloth patch around the grasp moves along) or grasped (only the particle each picker "
+                             "holds: a rigid object, such as a box, moves with its picker and pushes the others only "
+                             "through the residual)")
+    residual_dead_zone: float = Field(
+        0.0, ge=0, description="m: the per-particle residual displacement shrinks by this towards zero (a soft "
+                               "threshold), so an object nothing touches is predicted exactly still")
 
     @property
     def action_dim(self) -> int:
@@ -298,7 +308,12 @@ class DynamicsModel(nn.Module):
         grasp = torch.cat([pick_distance, pick_distance - nearest.values], dim=-1)
         residual, share = self.head(enc.rel, grasp, torch.cat([y, action], dim=-1))
         delta = residual * self.output_scale
+        if self.cfg.residual_dead_zone:
+            delta = torch.sign(delta) * F.relu(delta.abs() - self.cfg.residual_dead_zone)
         if share is not None:
+            if self.cfg.carry_scope == "grasped":
+                held = torch.zeros_like(pick_distance).scatter_(-2, nearest.indices, 1.0)  # (B, T, N, k) one-hot
+                share = share * held.unsqueeze(-1)
             # A picker snaps onto what it grasps, so a carried object moves by the place point
             # minus the grasped particle's position, not minus the pick point.
             grasped = torch.take_along_dim(enc.rel, nearest.indices.squeeze(-2).unsqueeze(-1), dim=-2)

@@ -56,6 +56,11 @@ class DynamicsConfig(StageConfig):
     head: Head = Field("carry", description="carry: a shared MLP per particle giving its share of the pick-to-place "
                                             "offset plus a residual; particle: the same MLP, residual only; dense: the "
                                             "reference's Linear -> LayerNorm -> tanh over all 3N outputs")
+    carry_scope: CarryScope = Field("patch", description="carry head: patch (the share of the offset reaches any "
+                                                          "particle: cloth) or grasped (only the one each picker holds: "
+                                                          "rigid boxes)")
+    residual_dead_zone: float = Field(0.0, ge=0, description="m: the per-particle heads' residual shrinks by this "
+                                                              "towards zero, so what nothing touches stays exactly still")
     head_hidden: int = Field(32, ge=1, description="width of the per-particle heads' MLP")
     head_layers: int = Field(2, ge=1, description="hidden layers of the per-particle heads' MLP")
     grasp_input: bool = Field(True, description="tell the model the pickers' grasp rule (env.pickers.grasp_radius): "
@@ -101,6 +106,7 @@ class DynamicsConfig(StageConfig):
             centroid_input=self.centroid_input, position_scale=position_scale, displacement_scale=displacement_scale,
             action_low=self.env.action_bounds.low, action_high=self.env.action_bounds.high,
             grasp_radius=self.env.pickers.grasp_radius if self.grasp_input else None,
+            carry_scope=self.carry_scope, residual_dead_zone=self.residual_dead_zone,
         )
 
 
