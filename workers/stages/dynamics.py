@@ -27,7 +27,8 @@ from pydantic import Field
 
 from workers import peak_memory
 from workers.context import StageContext
-from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, ModelConfig, displacement_loss, save_model
+from workers.models.dynamics import (Architecture, CarryScope, DynamicsModel, Head, Loss, ModelConfig, displacement_loss,
+                                     save_model)
 from workers.models.evaluation import errors, fit_patch_radius, rigid_prediction
 from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, pick_device
 from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_records
