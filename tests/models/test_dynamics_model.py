@@ -87,6 +87,31 @@ def test_a_model_told_the_grasp_rule_carries_nothing_from_beyond_the_radius(gras
         torch.testing.assert_close(delta[0, 0], expected, atol=1e-6, rtol=0)
 
 
+def test_a_grasped_scope_carries_only_the_held_box():
+    """The carry head fixed to share everything (and no residual): with the patch scope every
+    box follows the offset of the one grasped; with the grasped scope only that box does, and
+    the others stay exactly where they are."""
+    cfg = small_config(num_particles=3, conv_layers=4, grasp_radius=0.05)
+    boxes = torch.tensor([[[0.1, 0.0, 0.025], [-0.1, 0.0, 0.025], [0.3, 0.2, 0.025]]])
+    low, high = torch.tensor(cfg.action_low), torch.tensor(cfg.action_high)
+    pick, place = torch.tensor([0.12, 0.0, 0.025]), torch.tensor([-0.2, 0.1, 0.025])
+    action = torch.cat([2 * (pick - low) / (high - low) - 1, 2 * (place - low) / (high - low) - 1])[None, None]
+
+    def delta(**overrides) -> torch.Tensor:
+        model = DynamicsModel(cfg.model_copy(update=overrides))
+        last = model.head.body[-1]
+        with torch.no_grad():
+            last.weight.zero_()
+            last.bias.copy_(torch.tensor([0.0] * 3 + [30.0] * 3))
+            return model(boxes[:, None], action)[0][0, 0]
+
+    offset = place - boxes[0, 0]
+    torch.testing.assert_close(delta(), offset.expand(3, 3), atol=1e-6, rtol=0)
+    grasped = delta(carry_scope="grasped")
+    torch.testing.assert_close(grasped[0], offset, atol=1e-6, rtol=0)
+    assert torch.all(grasped[1:] == 0)
+
+
 def test_the_output_scale_bounds_the_dense_head():
     cfg = small_config(head="dense", displacement_scale=(0.01, 0.02, 0.03))
     particles, actions = random_batch(cfg)

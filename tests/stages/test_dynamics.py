@@ -69,11 +69,21 @@ def test_random_data_trains_a_model_that_beats_standing_still(tmp_path):
     predictor = DynamicsPredictor.load(out, device="cpu")
     start = np.array([[0.4, 0.0, 0.025], [0.55, 0.0, 0.025], [0.7, 0.0, 0.025]], np.float32)
     assert predictor.rollout(start, np.zeros((5, 3, 6), np.float32)).shape == (5, 3, 3, 3)
+    assert predictor.model.cfg.carry_scope == "grasped"  # boxes are rigid: the task's default
 
     cloth = report["stages"]["cloth_dynamics"]["metrics"]
     assert cloth["task"] == "cloth_fold" and cloth["heldout"]["one_step"]["transitions"] == 3
     assert cloth["training"]["epochs_run"] == 3 and np.isfinite(cloth["error_chamfer"])
-    assert DynamicsPredictor.load(tmp_path / "artifacts" / report["stages"]["cloth_dynamics"]["artifact"]).num_particles == 64
+    cloth_model = DynamicsPredictor.load(tmp_path / "artifacts" / report["stages"]["cloth_dynamics"]["artifact"]).model
+    assert cloth_model.cfg.num_particles == 64 and cloth_model.cfg.carry_scope == "patch"
+
+
+def test_the_carry_scope_defaults_by_task_and_yields_to_the_config():
+    def scope(task: str, **fields) -> str:
+        cfg = DynamicsConfig(env=default_task_config(task), **fields)
+        return cfg.net_config(3, 1, position_scale=0.1, displacement_scale=(0.1, 0.1, 0.1)).carry_scope
+    assert [scope(t) for t in ("three_boxes", "cloth_fold", "dry_cloth")] == ["grasped", "patch", "patch"]
+    assert scope("three_boxes", carry_scope="patch") == "patch" and scope("dry_cloth", carry_scope="grasped") == "grasped"
 
 
 def test_data_of_another_task_or_size_is_refused():

@@ -86,9 +86,6 @@ class ModelConfig(BaseModel):
                              "a cloth patch around the grasp moves along) or grasped (only the particle each picker "
                              "holds: a rigid object, such as a box, moves with its picker and pushes the others only "
                              "through the residual)")
-    residual_dead_zone: float = Field(
-        0.0, ge=0, description="m: the per-particle residual displacement shrinks by this towards zero (a soft "
-                               "threshold), so an object nothing touches is predicted exactly still")
 
     @property
     def action_dim(self) -> int:
@@ -308,8 +305,6 @@ class DynamicsModel(nn.Module):
         grasp = torch.cat([pick_distance, pick_distance - nearest.values], dim=-1)
         residual, share = self.head(enc.rel, grasp, torch.cat([y, action], dim=-1))
         delta = residual * self.output_scale
-        if self.cfg.residual_dead_zone:
-            delta = torch.sign(delta) * F.relu(delta.abs() - self.cfg.residual_dead_zone)
         if share is not None:
             if self.cfg.carry_scope == "grasped":
                 held = torch.zeros_like(pick_distance).scatter_(-2, nearest.indices, 1.0)  # (B, T, N, k) one-hot

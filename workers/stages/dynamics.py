@@ -44,6 +44,13 @@ METRICS_FILE = "metrics.json"
 CURVE_FILE = "training_curve.png"
 
 
+#: What a carry moves, by task: a box is rigid, so only the one held follows its picker (a
+#: share learnt for every box leaks a fraction of the carry onto boxes nothing touches: 1.59 mm
+#: held-out error against the rigid carry's 1.21, 1.15 mm with the scope); a patch of cloth
+#: around the grasp follows it.
+CARRY_SCOPES: dict[str, CarryScope] = {"three_boxes": "grasped", "cloth_fold": "patch", "dry_cloth": "patch"}
+
+
 class DynamicsConfig(StageConfig):
     execution_only = frozenset({"device", "torch_threads", "inference_chunk"})
 
@@ -57,11 +64,10 @@ class DynamicsConfig(StageConfig):
     head: Head = Field("carry", description="carry: a shared MLP per particle giving its share of the pick-to-place "
                                             "offset plus a residual; particle: the same MLP, residual only; dense: the "
                                             "reference's Linear -> LayerNorm -> tanh over all 3N outputs")
-    carry_scope: CarryScope = Field("patch", description="carry head: patch (the share of the offset reaches any "
-                                                          "particle: cloth) or grasped (only the one each picker holds: "
-                                                          "rigid boxes)")
-    residual_dead_zone: float = Field(0.0, ge=0, description="m: the per-particle heads' residual shrinks by this "
-                                                              "towards zero, so what nothing touches stays exactly still")
+    carry_scope: CarryScope | None = Field(None, description="carry head: patch (the share of the offset reaches "
+                                                                "any particle: cloth) or grasped (only the one each "
+                                                                "picker holds: rigid boxes); None: by task, "
+                                                                "CARRY_SCOPES")
     head_hidden: int = Field(32, ge=1, description="width of the per-particle heads' MLP")
     head_layers: int = Field(2, ge=1, description="hidden layers of the per-particle heads' MLP")
     grasp_input: bool = Field(True, description="tell the model the pickers' grasp rule (env.pickers.grasp_radius): "
@@ -107,7 +113,7 @@ class DynamicsConfig(StageConfig):
             centroid_input=self.centroid_input, position_scale=position_scale, displacement_scale=displacement_scale,
             action_low=self.env.action_bounds.low, action_high=self.env.action_bounds.high,
             grasp_radius=self.env.pickers.grasp_radius if self.grasp_input else None,
-            carry_scope=self.carry_scope, residual_dead_zone=self.residual_dead_zone,
+            carry_scope=self.carry_scope or CARRY_SCOPES[self.env.task],
         )
 
 
