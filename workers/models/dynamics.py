@@ -83,9 +83,9 @@ class ModelConfig(BaseModel):
 
     carry_scope: CarryScope = Field(
         "patch", description="which particles the carry head's share of the pick-to-place offset reaches: patch (any: "
-                             "a cloth patch around the grasp moves along) or grasped (only the particle each picker "
-                             "holds: a rigid object, such as a box, moves with its picker and pushes the others only "
-                             "through the residual)")
+                             "a cloth patch around the grasp moves along) or grasped (only those a picker holds: a "
+                             "rigid object, such as a box, moves with its pickers and pushes the others only through "
+                             "the residual)")
 
     @property
     def action_dim(self) -> int:
@@ -307,8 +307,11 @@ class DynamicsModel(nn.Module):
         delta = residual * self.output_scale
         if share is not None:
             if self.cfg.carry_scope == "grasped":
-                held = torch.zeros_like(pick_distance).scatter_(-2, nearest.indices, 1.0)  # (B, T, N, k) one-hot
-                share = share * held.unsqueeze(-1)
+                # Per picker the one-hot of what it grasps (when it holds anything), then which
+                # particles any picker holds: every picker's offset may reach those (a box two
+                # pickers hold lands by where both carry it), nothing reaches the rest.
+                grasps = torch.zeros_like(pick_distance).scatter_(-2, nearest.indices, 1.0 if holds is None else holds)
+                share = share * grasps.amax(dim=-1, keepdim=True).unsqueeze(-1)
             # A picker snaps onto what it grasps, so a carried object moves by the place point
             # minus the grasped particle's position, not minus the pick point.
             grasped = torch.take_along_dim(enc.rel, nearest.indices.squeeze(-2).unsqueeze(-1), dim=-2)
