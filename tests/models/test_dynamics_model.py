@@ -112,6 +112,25 @@ def test_a_grasped_scope_carries_only_the_held_box():
     assert torch.all(grasped[1:] == 0)
 
 
+def test_with_two_pickers_every_held_box_may_take_either_pickers_offset():
+    """Shares fixed at 1: the boxes the two pickers hold (0 and 2) each move by both offsets,
+    the box neither holds not at all."""
+    cfg = small_config(num_particles=3, conv_layers=4, num_pickers=2, grasp_radius=0.05, carry_scope="grasped")
+    boxes = torch.tensor([[[0.1, 0.0, 0.025], [-0.1, 0.0, 0.025], [0.3, 0.2, 0.025]]])
+    low, high = torch.tensor(cfg.action_low), torch.tensor(cfg.action_high)
+    points = torch.tensor([[0.12, 0.0, 0.025], [0.3, 0.18, 0.025], [-0.2, 0.1, 0.025], [0.0, -0.3, 0.025]])
+    action = (2 * (points - low) / (high - low) - 1).flatten()[None, None]  # picks 0 and 1, then places 0 and 1
+    model = DynamicsModel(cfg)
+    last = model.head.body[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor([0.0] * 3 + [30.0] * 6))
+        moved = model(boxes[:, None], action)[0][0, 0]
+    both = (points[2] - boxes[0, 0]) + (points[3] - boxes[0, 2])
+    torch.testing.assert_close(moved[[0, 2]], both.expand(2, 3), atol=1e-6, rtol=0)
+    assert torch.all(moved[1] == 0)
+
+
 def test_the_output_scale_bounds_the_dense_head():
     cfg = small_config(head="dense", displacement_scale=(0.01, 0.02, 0.03))
     particles, actions = random_batch(cfg)

@@ -44,10 +44,10 @@ METRICS_FILE = "metrics.json"
 CURVE_FILE = "training_curve.png"
 
 
-#: What a carry moves, by task: a box is rigid, so only the one held follows its picker (a
-#: share learnt for every box leaks a fraction of the carry onto boxes nothing touches: 1.59 mm
-#: held-out error against the rigid carry's 1.21, 1.15 mm with the scope); a patch of cloth
-#: around the grasp follows it.
+#: What a carry moves, by task: a box is rigid, so only the boxes held follow the pickers (a
+#: share learnt for every box leaks a fraction of the carry onto boxes nothing touches; held-out
+#: error 3->1 1.59 -> 1.15 mm, 3->2 5.10 -> 2.93 mm, the rigid carry 1.21 and 6.97); a patch of
+#: cloth around the grasp follows it.
 CARRY_SCOPES: dict[str, CarryScope] = {"three_boxes": "grasped", "cloth_fold": "patch", "dry_cloth": "patch"}
 
 
