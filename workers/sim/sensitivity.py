@@ -18,6 +18,8 @@ from workers.sim.policies import random_action
 
 #: A transition whose particles move less than this on average (m) moved nothing (a missed pick).
 STILL = 1e-3
+#: Random actions drawn per transition wanted before giving up (random picks miss now and then).
+TRIES_PER_TRANSITION = 10
 
 
 def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int = 0,
@@ -28,10 +30,10 @@ def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int 
     rng = np.random.default_rng(seed)
     space = env.action_space
     spreads, motions = [], []
-    i = 0
-    while len(spreads) < transitions:
+    for i in range(TRIES_PER_TRANSITION * transitions):
+        if len(spreads) == transitions:
+            break
         variant = env.sampler(variant_offset + i)
-        i += 1
         start = env.reset(variant).observation["particles"]
         action = random_action(env, rng)
         outcome = env.step(action).observation["particles"]
@@ -45,6 +47,9 @@ def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int 
         moved = env.step(space.encode(picks, places)).observation["particles"]
         spreads.append(float(np.linalg.norm(moved - outcome, axis=-1).mean()))
         motions.append(motion)
+    if len(spreads) < transitions:
+        raise RuntimeError(f"only {len(spreads)} of {TRIES_PER_TRANSITION * transitions} random actions moved anything "
+                           f"(wanted {transitions})")
     return {"spread": float(np.mean(spreads)), "spread_median": float(np.median(spreads)),
             "motion": float(np.mean(motions)), "transitions": len(spreads)}
 
