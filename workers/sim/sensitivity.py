@@ -16,15 +16,13 @@ from workers.sim.config import default_task_config
 from workers.sim.env import PickPlaceEnv, make_env
 from workers.sim.policies import random_action
 
-#: A transition whose particles move less than this on average (m) moved nothing (a missed pick).
-STILL = 1e-3
 #: Random actions drawn per transition wanted before giving up (random picks miss now and then).
 TRIES_PER_TRANSITION = 10
 
 
 def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int = 0,
                    variant_offset: int = 1000) -> dict[str, float]:
-    """Over ``transitions`` random first actions that move something: the mean distance (m) per
+    """Over ``transitions`` random first actions that grasp something: the mean distance (m) per
     particle between the outcome of the action and of the same action with its place point moved
     ``shift`` m in a random horizontal direction, and the mean motion of the first."""
     rng = np.random.default_rng(seed)
@@ -37,9 +35,9 @@ def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int 
         start = env.reset(variant).observation["particles"]
         action = random_action(env, rng)
         outcome = env.step(action).observation["particles"]
+        if all(g is None for g in env.last_pick_place.grasped):
+            continue  # a missed pick moves nothing
         motion = float(np.linalg.norm(outcome - start, axis=-1).mean())
-        if motion < STILL:
-            continue
         picks, places = space.decode(action)
         direction = rng.normal(size=2)
         places[0, :2] += shift * direction / np.linalg.norm(direction)
@@ -48,7 +46,7 @@ def outcome_spread(env: PickPlaceEnv, transitions: int, shift: float, seed: int 
         spreads.append(float(np.linalg.norm(moved - outcome, axis=-1).mean()))
         motions.append(motion)
     if len(spreads) < transitions:
-        raise RuntimeError(f"only {len(spreads)} of {TRIES_PER_TRANSITION * transitions} random actions moved anything "
+        raise RuntimeError(f"only {len(spreads)} of {TRIES_PER_TRANSITION * transitions} random actions grasped anything "
                            f"(wanted {transitions})")
     return {"spread": float(np.mean(spreads)), "spread_median": float(np.median(spreads)),
             "motion": float(np.mean(motions)), "transitions": len(spreads)}
@@ -63,7 +61,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     print(f"| task | place moved | outcomes apart: mean (median) | motion | share |  ({args.transitions} random "
-          f"first actions that move something, cloth {args.resolution}x{args.resolution})")
+          f"first actions that grasp something, cloth {args.resolution}x{args.resolution})")
     print("| --- | --- | --- | --- | --- |")
     for task in args.tasks:
         extra = {} if task == "three_boxes" else {"cloth": {"resolution": args.resolution}}
