@@ -240,6 +240,24 @@ def test_an_update_changes_the_critic_the_actor_head_and_the_target(demos):
     assert agent.actor.encoder.convs is agent.critic.encoder.convs
 
 
+def test_a_spatial_softmax_actor_pools_the_critics_shared_conv_maps_its_own_way(demos):
+    cfg = small(buffer_size=100, actor={**SMALL["actor"], "encoder": {"conv_channels": 8, "pooling": "spatial_softmax"}})
+    agent = Agent(cfg, Dims(12, 6), seed=0, device=torch.device("cpu"))
+    assert agent.actor.encoder.convs is agent.critic.encoder.convs
+    assert isinstance(agent.actor.encoder.pool, SpatialSoftArgmax) and isinstance(agent.critic.encoder.pool, torch.nn.Flatten)
+    buffer = ReplayBuffer(100, 32, 12, 6)
+    prefill(buffer, demos, cfg, (0, 1, 2))
+    head = agent.actor.encoder.head[0].weight.detach().clone()
+    assert all(np.isfinite(v) for v in agent.update(buffer).values())
+    assert not torch.equal(agent.actor.encoder.head[0].weight, head)
+
+
+def test_shared_conv_layers_must_be_the_same_layers():
+    with pytest.raises(ValidationError, match=r"conv_channels \(actor 16, critic 8\).*share_conv: false"):
+        small(actor={"hidden": (16,), "encoder": {"conv_channels": 16}})
+    assert not small(share_conv=False, actor={"hidden": (16,), "encoder": {"conv_channels": 16}}).share_conv
+
+
 def test_image_policy_saves_loads_and_acts_deterministically(tmp_path):
     policy = ImagePolicy.untrained(small().policy_config(), seed=1)
     images = np.random.default_rng(0).integers(0, 256, (3, 32, 32, 3), dtype=np.uint8)

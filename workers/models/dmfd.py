@@ -41,7 +41,7 @@ from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from torch import nn
 
 from workers.models.image_policy import (
@@ -143,6 +143,19 @@ class DMfDConfig(StageConfig):
             if bad:
                 raise ValueError(f"demos: mixture weights must be positive numbers, got {bad}")
         return value
+
+    @model_validator(mode="after")
+    def _shareable_conv(self) -> DMfDConfig:
+        if self.share_conv:
+            keys = ("conv_channels", "conv_layers", "kernel_size", "leaky_slope")
+            actor, critic = self.actor.encoder, self.critic_encoder
+            differ = {k: (getattr(actor, k), getattr(critic, k)) for k in keys if getattr(actor, k) != getattr(critic, k)}
+            if differ:
+                raise ValueError("share_conv: the actor's conv layers are the critics', so actor.encoder and "
+                                 "critic_encoder must agree on " + ", ".join(
+                                     f"{k} (actor {a}, critic {c})" for k, (a, c) in differ.items())
+                                 + "; set them equal or share_conv: false")
+        return self
 
     @property
     def demo_weights(self) -> dict[str, float]:
@@ -349,7 +362,7 @@ def critic_loss(actor: Actor, critic: TwinCritic, target: TwinCritic, batch: Bat
         next_q = torch.min(*target(target.encoder(next_images), batch.next_states, torch.tanh(pre_tanh)))
         soft = next_q - cfg.entropy_coef * dist.log_prob(pre_tanh)
         y = batch.rewards + cfg.gamma * (1.0 - batch.dones) * soft
-    features = critic.encoder.head(conv)
+    features = critic.encoder.features(conv)
     q1, q2 = critic(features, batch.states, batch.actions)
     return nn.functional.mse_loss(q1, y) + nn.functional.mse_loss(q2, y), features
 

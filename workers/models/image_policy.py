@@ -133,14 +133,21 @@ class ImageEncoder(nn.Module):
         with torch.no_grad():
             maps = nn.Sequential(*convs)(torch.zeros(1, 3, image_size, image_size)).shape[1:]
         spatial = cfg.pooling == "spatial_softmax"
-        self.convs = nn.Sequential(*convs, SpatialSoftArgmax(*maps[1:]) if spatial else nn.Flatten())
+        # The pooling is not part of ``convs``: an actor whose conv layers are the critics' may
+        # still pool their maps its own way.
+        self.convs = nn.Sequential(*convs)
+        self.pool = SpatialSoftArgmax(*maps[1:]) if spatial else nn.Flatten()
         flat = 2 * maps[0] if spatial else maps.numel()
         self.head = nn.Sequential(nn.Linear(flat, cfg.feature_dim), nn.LayerNorm(cfg.feature_dim), nn.Tanh())
         self.feature_dim = cfg.feature_dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) in [0, 1] -> (B, feature_dim) in [-1, 1]."""
-        return self.head(self.convs(x))
+        return self.features(self.convs(x))
+
+    def features(self, maps: torch.Tensor) -> torch.Tensor:
+        """The last conv layer's maps (B, C, h, w) -> (B, feature_dim)."""
+        return self.head(self.pool(maps))
 
 
 class SquashedMixture:
@@ -201,9 +208,9 @@ class Actor(nn.Module):
         return self.from_conv(self.encoder.convs(x))
 
     def from_conv(self, conv: torch.Tensor) -> SquashedMixture:
-        """The same from the encoder's flattened conv output (training shares it with the critics)."""
+        """The same from the encoder's conv maps (training shares them with the critics)."""
         a, dim = self.cfg.actor, self.cfg.action_dim
-        out = self.trunk(self.encoder.head(conv))
+        out = self.trunk(self.encoder.features(conv))
         means = out[:, : a.components * dim].reshape(len(out), a.components, dim)
         logits = out[:, a.components * dim:] if a.components > 1 else out.new_zeros(len(out), 1)
         log_std = self.log_std.clamp(a.log_std_min, a.log_std_max).reshape(a.components, dim)
