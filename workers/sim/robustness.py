@@ -1,0 +1,114 @@
+"""How much of a dataset's score survives when its actions move by a few millimetres: each logged
+episode is re-simulated from its variant with every pick and place point moved that far in a
+random horizontal direction. A policy that imitates the dataset reproduces its actions only to
+within some error; where a 1 mm move already costs the dataset part of its score, that part came
+from the exact action (a planner that checked its candidates in the true simulator found it),
+and no policy can learn it from images (the DMfD section of the README sets the two side by side).
+
+    .venv/bin/python -m workers.sim.robustness ARTIFACTS/stages/convert-*/episodes.mcap --mm 0 1 3 10
+
+The simulator is rebuilt from what an episode says (the task's default settings, the cloth's
+resolution from its particle count, the episode's pickers and horizon), and the logged
+performance is printed above the re-simulated rows. The row for 0 mm replays the logged actions
+as they are; they are float32 in the log, and that rounding alone moves a cloth outcome a little
+(a ClothFold D_student of 20 episodes: 0.614 re-simulated against 0.631 logged), so 0 mm is
+the reference the other rows compare with, not the log. A dataset made with other task settings
+replays far from its log: compare the first two rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import math
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from workers.sim.config import default_task_config
+from workers.sim.env import PickPlaceEnv, make_env
+from workers.sim.variants import TaskVariant
+from workers.trajlog import Episode, TrajectoryReader
+
+def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random.Generator) -> np.ndarray:
+    """``action`` with each of its pick and place points moved ``distance`` m horizontally, each
+    in its own random direction (the heights stay)."""
+    points = np.concatenate(env.action_space.decode(action))  # (2k, 3)
+    angles = rng.uniform(0.0, 2.0 * math.pi, len(points))
+    points[:, 0] += distance * np.cos(angles)
+    points[:, 1] += distance * np.sin(angles)
+    k = env.num_pickers
+    return env.action_space.encode(points[:k], points[k:])
+
+
+def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.random.Generator) -> np.ndarray:
+    """The normalized performance after each step (H,) of ``episode``'s actions, moved."""
+    env.reset(TaskVariant(**episode.variant))
+    out = []
+    for action in np.asarray(episode.actions):
+        env.step(moved(env, action, distance, rng) if distance else action)
+        out.append(env.normalized_performance())
+    return np.asarray(out)
+
+
+def env_for(episode: Episode) -> PickPlaceEnv:
+    """The simulator an episode of this dataset ran in, as far as the episode says."""
+    extra = {}
+    if episode.task != "three_boxes":
+        resolution = math.isqrt(episode.particles.shape[1])
+        if resolution * resolution != episode.particles.shape[1]:
+            raise ValueError(f"episode {episode.index}: {episode.particles.shape[1]} particles is not a square cloth")
+        extra["cloth"] = {"resolution": resolution}
+    cfg = default_task_config(episode.task, horizon=len(episode.actions), camera={"render": False}, **extra)
+    return make_env(cfg, episode.num_pickers, seed=episode.seed)
+
+
+def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: int,
+               seed: int = 0) -> dict[float, np.ndarray]:
+    """Per distance (m) the normalized performance after each step, (episodes x draws, H); the
+    distance 0 replays each episode once."""
+    episodes, distances = list(episodes), sorted(set(distances))
+    if not episodes:
+        raise ValueError("no episodes to replay")
+    rng = np.random.default_rng(seed)
+    out: dict[float, list[np.ndarray]] = {d: [] for d in distances}
+    env = env_for(episodes[0])
+    try:
+        for episode in episodes:
+            if (episode.task, episode.num_pickers, len(episode.actions)) != (env.task.cfg.task, env.num_pickers, env.horizon):
+                env.close()
+                env = env_for(episode)
+            for d in distances:
+                out[d] += [replayed(env, episode, d, rng) for _ in range(draws if d else 1)]
+    finally:
+        env.close()
+    return {d: np.stack(v) for d, v in out.items()}
+
+
+def _row(label: str, perf: np.ndarray) -> str:
+    return (f"| {label} | {' / '.join(f'{x:.3f}' for x in perf.mean(axis=0))} | "
+            f"{perf[:, -1].mean():.3f} ± {perf[:, -1].std():.3f} | {len(perf)} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("episodes", type=Path, help="a dataset's episodes.mcap (e.g. the convert stage's)")
+    ap.add_argument("--mm", type=float, nargs="+", default=[0.0, 1.0, 3.0, 10.0], help="distances the points move")
+    ap.add_argument("--draws", type=int, default=4, help="random moves per episode and distance")
+    ap.add_argument("--limit", type=int, help="only the first this many episodes")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    with TrajectoryReader(args.episodes) as reader:
+        episodes = list(itertools.islice(reader.episodes(include_incomplete=False), args.limit))
+    result = robustness(episodes, [mm / 1000 for mm in args.mm], args.draws, args.seed)
+    horizon = next(iter(result.values())).shape[1]
+    print(f"| points moved | p-hat after steps {' / '.join(str(t + 1) for t in range(horizon))} | final: mean ± std | n |"
+          f"  ({len(episodes)} episodes of {args.episodes})")
+    print("| --- | --- | --- | --- |")
+    print(_row("logged", np.stack([np.asarray(ep.normalized_performance, dtype=float) for ep in episodes])))
+    for d, perf in result.items():
+        print(_row(f"{1e3 * d:g} mm", perf), flush=True)
+
+if __name__ == "__main__":
+    main()
