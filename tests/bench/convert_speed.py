@@ -13,8 +13,9 @@ each candidate rolled out by itself from the start state (encoded anew each time
 scaled to the demo's candidates of that horizon (scoring all of them one by one would take
 minutes); the loop's demo adds the same executing time as the batched one. Two speed-ups: of
 the whole demo, and of the scoring alone. This machine's speed swings by half within an hour,
-so both sides count their fastest of ``--repeats``: the demo converted that many times, the
-loop's candidates timed in that many blocks.
+so both sides count their fastest of ``--repeats``: the demo is converted that many times, and
+after each conversion a block of the loop's candidates is timed, so each side's fastest comes
+from the same stretch of the run.
 The model is the dynamics stage's default architecture, untrained (the weights do not change
 the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
 
@@ -73,9 +74,9 @@ class TimedModel:
 
 
 def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, horizon: int, candidates: int,
-                               seed: int, blocks: int) -> float:
+                               seed: int) -> float:
     """The reference's loop: one candidate sequence of ``horizon`` steps per model call, from the
-    start state; the candidates are timed in ``blocks`` blocks and the fastest block counts."""
+    start state; seconds per candidate over ``candidates`` of them (after one warm-up call)."""
     model = predictor.model
     start = torch.as_tensor(states[0], dtype=torch.float32, device=predictor.device)
     rng = np.random.default_rng(seed)
@@ -86,13 +87,10 @@ def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray,
         def score(sequence: torch.Tensor) -> torch.Tensor:
             return objective.cost(start, model.rollout(start[None], sequence[None]), sequence[None])
         score(actions[0])  # warm-up
-        best = float("inf")
-        for block in actions.tensor_split(blocks):
-            t0 = time.perf_counter()
-            for sequence in block:
-                score(sequence)
-            best = min(best, (time.perf_counter() - t0) / len(block))
-    return best
+        t0 = time.perf_counter()
+        for sequence in actions:
+            score(sequence)
+        return (time.perf_counter() - t0) / candidates
 
 
 def main() -> None:
@@ -124,15 +122,17 @@ def main() -> None:
             predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
         planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
-        runs = []
+        runs, per_candidate = [], {}
         with make_env(task_cfg, 1, seed=args.seed) as env:
-            for _ in range(args.repeats):
+            for repeat in range(args.repeats):  # each conversion, then a block of the loop: the same minutes
                 model = TimedModel(LearnedModel(predictor))
                 runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed)), model))
+                for h in model.candidates:
+                    block = loop_seconds_per_candidate(predictor, states, h, loop_n // args.repeats, args.seed + repeat)
+                    per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
         conversion, model = min(runs, key=lambda run: run[0].seconds)
         executing = conversion.seconds - model.seconds
-        loop_scoring = sum(n * loop_seconds_per_candidate(predictor, states, h, loop_n, args.seed, args.repeats)
-                           for h, n in model.candidates.items())
+        loop_scoring = sum(n * per_candidate[h] for h, n in model.candidates.items())
         loop = loop_scoring + executing
         print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
               f"{model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
@@ -140,8 +140,8 @@ def main() -> None:
         if task == "dry_cloth":
             headline = conversion.seconds
     print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} candidates per planned horizon timed "
-          f"one per call in {args.repeats} blocks, the fastest block's time per candidate scaled to the demo's "
-          f"candidates, plus the same executing)")
+          f"one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
+          f"scaled to the demo's candidates, plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 
 

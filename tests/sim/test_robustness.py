@@ -21,16 +21,19 @@ def test_every_point_moves_the_distance_horizontally(make_small_env):
     assert len({tuple(d) for d in np.round(after - before, 9)}) == 4  # each point its own direction
 
 
-@pytest.fixture(scope="module")
-def box_demos(tmp_path_factory) -> list:
-    """Scripted one-picker ThreeBoxes episodes, logged by the demo1p stage and read back."""
-    out = tmp_path_factory.mktemp("demo1p")
-    cfg = EpisodesConfig(env=default_task_config("three_boxes"), episodes=3)
+def logged_demo1p(out, env, episodes: int) -> list:
+    """Scripted one-picker episodes, logged by the demo1p stage and read back."""
+    cfg = EpisodesConfig(env=env, episodes=episodes)
     ctx = StageContext(config=cfg, seed=0, run_id="r", stage="demo1p", job_id="j", output_dir=out, inputs={},
-                       input_metrics={}, shard=Shard(0, 1, {"start": 0, "stop": 3}))
+                       input_metrics={}, shard=Shard(0, 1, {"start": 0, "stop": episodes}))
     Demo1p(cfg).run(ctx)
     with TrajectoryReader(out / EPISODES_FILE) as reader:
         return list(reader.episodes())
+
+
+@pytest.fixture(scope="module")
+def box_demos(tmp_path_factory) -> list:
+    return logged_demo1p(tmp_path_factory.mktemp("demo1p"), default_task_config("three_boxes"), 3)
 
 
 def test_a_replayed_dataset_scores_its_log_unmoved_and_less_moved(box_demos):
@@ -39,3 +42,11 @@ def test_a_replayed_dataset_scores_its_log_unmoved_and_less_moved(box_demos):
     assert result[0.0].shape == logged.shape and result[0.03].shape == (2 * len(box_demos), logged.shape[1])
     np.testing.assert_allclose(result[0.0], logged, atol=1e-3)  # boxes: float32 actions change nothing that counts
     assert result[0.03][:, -1].mean() < logged[:, -1].mean() - 0.05  # every box set down 3 cm from its goal
+
+
+def test_a_logged_cloth_episode_replays_to_itself(tmp_path):
+    """The simulator executes actions at the log's float32 precision: a fold replayed from its
+    log lands where it landed (executed at float64, it moved with the rounding)."""
+    episodes = logged_demo1p(tmp_path, default_task_config("cloth_fold", cloth={"resolution": 10}), 4)
+    logged = np.stack([ep.normalized_performance for ep in episodes])
+    np.testing.assert_array_equal(robustness(episodes, [0.0], draws=1)[0.0], logged)

@@ -58,7 +58,11 @@ class PickPlaceEnv(dm_env.Environment):
     def step(self, action) -> dm_env.TimeStep:
         if self._needs_reset:
             return self.reset()
-        self.task.before_step(np.asarray(action, dtype=float), self.physics)
+        # Executed at the precision the trajectory log keeps (float32), so that a logged episode
+        # replays to itself: a cloth's outcome moves for changes of the action far below a
+        # micrometre, and a DryCloth D_student replayed from its float32 log scored 0.641
+        # against the 0.751 its float64 actions had reached.
+        self.task.before_step(np.asarray(action, dtype=np.float32).astype(float), self.physics)
         self.task.after_step(self.physics)
         self._step_count += 1
         reward = self.task.get_reward(self.physics)

@@ -9,11 +9,10 @@ and no policy can learn it from images (the DMfD section of the README sets the 
 
 The simulator is rebuilt from what an episode says (the task's default settings, the cloth's
 resolution from its particle count, the episode's pickers and horizon), and the logged
-performance is printed above the re-simulated rows. The row for 0 mm replays the logged actions
-as they are; they are float32 in the log, and that rounding alone moves a cloth outcome a little
-(a ClothFold D_student of 20 episodes: 0.614 re-simulated against 0.631 logged), so 0 mm is
-the reference the other rows compare with, not the log. A dataset made with other task settings
-replays far from its log: compare the first two rows.
+performance is printed above the re-simulated rows. The simulator executes actions at the log's
+float32 precision, so the row for 0 mm reproduces the log; a dataset made with other task
+settings does not (compare the first two rows), nor does one logged before that rounding, whose
+float64 actions the log had rounded (a DryCloth D_student: 0.641 re-simulated against 0.751).
 """
 
 from __future__ import annotations
