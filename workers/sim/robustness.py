@@ -30,6 +30,7 @@ from workers.sim.env import PickPlaceEnv, make_env
 from workers.sim.variants import TaskVariant
 from workers.trajlog import Episode, TrajectoryReader
 
+
 def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random.Generator) -> np.ndarray:
     """``action`` with each of its pick and place points moved ``distance`` m horizontally, each
     in its own random direction (the heights stay)."""
@@ -55,6 +56,8 @@ def env_for(episode: Episode) -> PickPlaceEnv:
     """The simulator an episode of this dataset ran in, as far as the episode says."""
     extra = {}
     if episode.task != "three_boxes":
+        if episode.particles is None:
+            raise ValueError(f"episode {episode.index} logs no particles: its cloth's resolution is unknown")
         resolution = math.isqrt(episode.particles.shape[1])
         if resolution * resolution != episode.particles.shape[1]:
             raise ValueError(f"episode {episode.index}: {episode.particles.shape[1]} particles is not a square cloth")
@@ -98,9 +101,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--limit", type=int, help="only the first this many episodes")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    with TrajectoryReader(args.episodes) as reader:
-        episodes = list(itertools.islice(reader.episodes(include_incomplete=False), args.limit))
-    result = robustness(episodes, [mm / 1000 for mm in args.mm], args.draws, args.seed)
+    if not args.episodes.is_file():
+        ap.error(f"{args.episodes}: no such file")
+    try:
+        with TrajectoryReader(args.episodes) as reader:
+            episodes = list(itertools.islice(reader.episodes(include_incomplete=False), args.limit))
+        result = robustness(episodes, [mm / 1000 for mm in args.mm], args.draws, args.seed)
+    except ValueError as e:
+        ap.error(f"{args.episodes}: {e}")
     horizon = next(iter(result.values())).shape[1]
     print(f"| points moved | p-hat after steps {' / '.join(str(t + 1) for t in range(horizon))} | final: mean ± std | n |"
           f"  ({len(episodes)} episodes of {args.episodes})")
