@@ -44,7 +44,7 @@ def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random
 
 def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.random.Generator) -> np.ndarray:
     """The normalized performance after each step (H,) of ``episode``'s actions, moved."""
-    env.reset(TaskVariant(**episode.variant))
+    env.reset(TaskVariant.model_validate(episode.variant))
     out = []
     for action in np.asarray(episode.actions):
         env.step(moved(env, action, distance, rng) if distance else action)
@@ -52,18 +52,24 @@ def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.rando
     return np.asarray(out)
 
 
-def env_for(episode: Episode) -> PickPlaceEnv:
-    """The simulator an episode of this dataset ran in, as far as the episode says."""
-    extra = {}
+def setting(episode: Episode) -> tuple[str, int, int, int | None]:
+    """What an episode says of the simulator it ran in: task, pickers, horizon, cloth resolution
+    (None for the boxes)."""
+    resolution = None
     if episode.task != "three_boxes":
         if episode.particles is None:
             raise ValueError(f"episode {episode.index} logs no particles: its cloth's resolution is unknown")
         resolution = math.isqrt(episode.particles.shape[1])
         if resolution * resolution != episode.particles.shape[1]:
             raise ValueError(f"episode {episode.index}: {episode.particles.shape[1]} particles is not a square cloth")
-        extra["cloth"] = {"resolution": resolution}
-    cfg = default_task_config(episode.task, horizon=len(episode.actions), camera={"render": False}, **extra)
-    return make_env(cfg, episode.num_pickers, seed=episode.seed)
+    return episode.task, episode.num_pickers, episode.num_steps, resolution
+
+
+def env_for(task: str, pickers: int, horizon: int, resolution: int | None, seed: int) -> PickPlaceEnv:
+    """That simulator, with the task's default settings otherwise."""
+    extra = {} if resolution is None else {"cloth": {"resolution": resolution}}
+    cfg = default_task_config(task, horizon=horizon, camera={"render": False}, **extra)
+    return make_env(cfg, pickers, seed=seed)
 
 
 def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: int,
@@ -75,16 +81,19 @@ def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: i
         raise ValueError("no episodes to replay")
     rng = np.random.default_rng(seed)
     out: dict[float, list[np.ndarray]] = {d: [] for d in distances}
-    env = env_for(episodes[0])
+    current, env = None, None
     try:
         for episode in episodes:
-            if (episode.task, episode.num_pickers, len(episode.actions)) != (env.task.cfg.task, env.num_pickers, env.horizon):
-                env.close()
-                env = env_for(episode)
+            this = setting(episode)
+            if this != current:  # a dataset mixing settings gets a simulator per setting
+                if env is not None:
+                    env.close()
+                current, env = this, env_for(*this, seed=episode.seed)
             for d in distances:
                 out[d] += [replayed(env, episode, d, rng) for _ in range(draws if d else 1)]
     finally:
-        env.close()
+        if env is not None:
+            env.close()
     return {d: np.stack(v) for d, v in out.items()}
 
 
