@@ -13,7 +13,10 @@ stages:
   dynamics:
     epochs: 150
     architecture: lstm   # converts 11 of 20 demos, the paper's cnn_lstm 3 (configs/ablations/dynamics_architecture.yaml)
-  convert: {demos_per_shard: 5}
+  convert:
+    demos_per_shard: 5
+    planner:
+      warm_start: teacher  # search around the teacher's edge: the policy 0.680 vs 0.125 from scratch (README)
   dmfd: {env_steps: 3000}
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

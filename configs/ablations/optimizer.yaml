@@ -5,5 +5,8 @@
 # iteration, so they differ little; ClothFold's 8 iterations separate them (README).
 extends: ../dry_cloth.yaml
 name: ablation_optimizer
+stages:
+  convert:
+    planner: {warm_start: none}   # every optimizer searches from the middle of the action space, as the paper's
 sweep:
   stages.convert.planner.optimizer.name: [random, cmaes, mppi, cem]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from workers.planning.convert import PlannerConfig, _verified_step, convert_demo
+from workers.planning.convert import PlannerConfig, _verified_step, convert_demo, teacher_prior
 from workers.planning.models import PlanStart, SimulatorModel
 from workers.sim import ThreeBoxesConfig, make_env
 from workers.sim.policies import teacher_policy
@@ -101,3 +101,39 @@ def test_a_two_picker_student_executes_its_pickers_in_pick_order(mode):
 def test_verification_needs_mpc():
     with pytest.raises(ValueError, match="mpc"):
         PlannerConfig(mode="open_loop", verify_candidates=4)
+
+
+def test_the_teacher_prior_merges_the_teachers_pickers_into_the_students():
+    two = np.array([[0.2, 0.4, -1.0, 0.6, 0.0, -1.0, -0.2, 0.4, 0.0, -0.6, 0.0, 0.0]])  # picks, then places
+    np.testing.assert_allclose(teacher_prior(two, 1), [[0.4, 0.2, -1.0, -0.4, 0.2, 0.0]])
+    three = np.arange(18, dtype=float)[None] / 18
+    merged = teacher_prior(three, 2)  # pickers 0 and 1 become student picker 0, picker 2 picker 1
+    np.testing.assert_allclose(merged[0, :3], three[0, 0:6].reshape(2, 3).mean(axis=0))
+    np.testing.assert_allclose(merged[0, 3:6], three[0, 6:9])
+    np.testing.assert_allclose(merged[0, 6:9], three[0, 9:15].reshape(2, 3).mean(axis=0))
+    with pytest.raises(ValueError, match="n >= 3"):
+        teacher_prior(two, 3)
+
+
+class _IndifferentModel(_StillModel):
+    def costs(self, start, actions, objective):
+        return np.zeros(len(actions))  # every candidate ties: only the search distribution decides
+
+
+@pytest.mark.parametrize("mode", ["mpc", "open_loop"])
+def test_a_warm_started_search_starts_at_the_teachers_step(mode):
+    cfg = ThreeBoxesConfig(camera={"render": False})
+    with make_env(cfg.model_copy(update={"horizon": 1}), 3) as teacher, make_env(cfg, 1) as student:
+        variant = teacher.sampler(0)
+        start = teacher.reset(variant).observation["particles"]
+        teacher_action = teacher_policy("three_boxes")(teacher, np.random.default_rng(0))
+        goal = teacher.step(teacher_action).observation["particles"]
+        planner = PlannerConfig(mode=mode, budget=300, iterations=1, verify_candidates=0, warm_start="teacher",
+                                warm_start_std=1e-4)
+        states = np.stack([start, goal])
+        actions = convert_demo(states, variant, student, _IndifferentModel(), planner, np.random.default_rng(0),
+                               teacher_actions=teacher_action[None]).actions
+        with pytest.raises(ValueError, match="teacher's actions"):
+            convert_demo(states, variant, student, _IndifferentModel(), planner, np.random.default_rng(0))
+    np.testing.assert_allclose(actions[0], teacher_prior(teacher_action[None], 1)[0], atol=1e-3)
+    assert np.abs(actions[1:] - actions[0]).max() > 0.05  # the steps the teacher has none for search everywhere

@@ -109,3 +109,18 @@ def test_a_student_with_as_many_pickers_pads_the_teachers_actions_without_optimi
     assert [r["final_normalized"] for r in records] == pytest.approx([r["teacher_final_normalized"] for r in records],
                                                                      abs=1e-3)
     assert m["kept_fraction"] == 1.0
+
+
+def test_a_warm_started_conversion_searches_around_each_teachers_step(tmp_path):
+    warm = BOXES_LEARNED.replace("planner: {mode: open_loop, budget: 600, iterations: 2}",
+                                 "planner: {mode: open_loop, budget: 600, iterations: 2, warm_start: teacher, "
+                                 "warm_start_std: 0.0001}")
+    report = run(tmp_path, warm)
+    art = tmp_path / "artifacts"
+    with TrajectoryReader(art / report["stages"]["teacher_demos"]["artifact"] / "episodes.mcap") as r:
+        teacher = {e.index: e.actions[0] for e in r.episodes()}
+    with TrajectoryReader(art / report["stages"]["convert"]["artifact"] / "attempts.mcap") as r:
+        attempts = list(r.episodes())
+    assert len(attempts) == 2
+    for e in attempts:  # the first place is the teacher's three places' centroid (picks snap onto a box)
+        np.testing.assert_allclose(e.actions[0][3:], teacher[e.index][9:].reshape(3, 3).mean(axis=0), atol=1e-3)

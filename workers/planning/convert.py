@@ -68,6 +68,12 @@ class PlannerConfig(BaseModel):
     match_intermediate: bool = Field(False, description="multiple shooting: student step h is matched to the "
                                                         "teacher's state at the same fraction of its demo, not "
                                                         "only to the final state")
+    warm_start: Literal["none", "teacher"] = Field(
+        "none", description="teacher: the search for student step t starts around the teacher's step t, its "
+                            "pickers merged into the student's (see teacher_prior); none: around the middle of the "
+                            "action space with init_std, as the reference does")
+    warm_start_std: float = Field(0.1, gt=0, description="the search's standard deviation around a teacher step "
+                                                         "(normalized action units; 0.1 is 5% of an axis' range)")
 
     @model_validator(mode="after")
     def _verify_needs_mpc(self) -> PlannerConfig:
@@ -114,13 +120,52 @@ def student_goals(teacher_states: np.ndarray, horizon: int, match_intermediate: 
     return teacher_states[picks]
 
 
+def teacher_prior(teacher_actions: np.ndarray, student_pickers: int) -> np.ndarray:
+    """(T, 6n) normalized teacher actions -> (T, 6m) student actions to search around: the n
+    teacher pickers are split, in their order, into m groups as even as they come, and student
+    picker j picks at the centroid of group j's picks and places at the centroid of its places.
+
+    On cloth this is the student's version of the teacher's gesture: two corners of an edge
+    folded (or hung) together become the edge's middle carried the same way. A policy learns such
+    a function of the state precisely; where each demo's search starts anywhere, D_student's
+    actions scatter by centimetres around it (ClothFold: 4 cm), and the policy learns the
+    average. Box tasks have no such centroid (between two boxes there is nothing to grasp)."""
+    actions = np.asarray(teacher_actions, dtype=float)
+    n = actions.shape[-1] // 6
+    if actions.ndim != 2 or actions.shape[-1] != 6 * n or n < student_pickers:
+        raise ValueError(f"teacher actions must be (T, 6n) with n >= {student_pickers} pickers, got {actions.shape}")
+    picks, places = actions[:, :3 * n].reshape(-1, n, 3), actions[:, 3 * n:].reshape(-1, n, 3)
+    groups = np.array_split(np.arange(n), student_pickers)
+    merged = [np.stack([points[:, g].mean(axis=1) for g in groups], axis=1) for points in (picks, places)]
+    return np.concatenate([m.reshape(len(actions), -1) for m in merged], axis=1)
+
+
+def _fresh_rows(prior: np.ndarray | None, first: int, count: int, action_dim: int,
+                cfg: PlannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The search distribution of student steps ``first`` .. ``first + count`` that no earlier plan
+    has looked at: around the teacher's step where there is one, else the optimizer's default."""
+    mean = np.zeros((count, action_dim))
+    std = np.full((count, action_dim), float(getattr(cfg.optimizer, "init_std", 1.0)))
+    if prior is not None:
+        rows = [h for h in range(count) if first + h < len(prior)]
+        mean[rows] = prior[[first + h for h in rows]]
+        std[rows] = cfg.warm_start_std
+    return mean, std
+
+
 def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlaceEnv, model: ForwardModel,
-                 cfg: PlannerConfig, rng: np.random.Generator) -> Conversion:
+                 cfg: PlannerConfig, rng: np.random.Generator, teacher_actions: np.ndarray | None = None) -> Conversion:
     """Optimize the student's (``env``'s pickers) actions for one teacher demo. ``env`` is the
-    true simulator the mpc schedule executes in; ``model`` scores candidates."""
+    true simulator the mpc schedule executes in; ``model`` scores candidates. ``teacher_actions``
+    (T, 6n) are needed with ``cfg.warm_start: teacher``."""
     started = time.perf_counter()
     horizon, action_dim, task = env.horizon, 6 * env.num_pickers, env.task.cfg.task
     goals = student_goals(np.asarray(teacher_states, dtype=np.float64), horizon, cfg.match_intermediate)
+    prior = None
+    if cfg.warm_start == "teacher":
+        if teacher_actions is None:
+            raise ValueError("planner.warm_start: teacher needs the teacher's actions")
+        prior = teacher_prior(teacher_actions, env.num_pickers)
     particles = env.reset(variant).observation["particles"]
     executed: list[np.ndarray] = []
     result = Conversion(np.zeros((0, action_dim)), 0.0)
@@ -130,8 +175,9 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
     while len(executed) < horizon:
         t = len(executed)
         steps = min(steps, horizon - t)
-        if mean is not None:
-            mean, std = mean[:steps], std[:steps]
+        if mean is None:
+            mean, std = _fresh_rows(prior, t, steps, action_dim, cfg)
+        mean, std = mean[:steps], std[:steps]
         start = PlanStart(particles, variant, np.asarray(executed).reshape(t, action_dim))
         objective = Objective(goals[t:t + steps], step_weights(cfg.cost.steps, steps), cfg.cost.distance,
                               pick_weight=cfg.cost.pick_weight, place_height_weight=cfg.cost.place_height_weight,
@@ -153,7 +199,8 @@ def convert_demo(teacher_states: np.ndarray, variant: TaskVariant, env: PickPlac
             action = plan.actions[0]
             particles = env.step(action).observation["particles"]
         executed.append(action)
-        mean, std = _shifted(plan.mean, plan.std, cfg)
+        mean, std = _shifted(plan.mean, plan.std, _fresh_rows(prior, len(executed) + len(plan.mean) - 1, 1,
+                                                              action_dim, cfg))
     result.actions = np.asarray(executed)
     result.seconds = time.perf_counter() - started
     return result
@@ -186,13 +233,12 @@ def _verified_step(env: PickPlaceEnv, model: ForwardModel, start: PlanStart, can
     return candidates[best, 0], outcomes[best], len(outcomes)
 
 
-def _shifted(mean: np.ndarray, std: np.ndarray, cfg: PlannerConfig) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Warm start for the next plan: drop the executed step, a fresh distribution for the new last step."""
-    init_std = getattr(cfg.optimizer, "init_std", 1.0)
+def _shifted(mean: np.ndarray, std: np.ndarray,
+             fresh: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Warm start for the next plan: drop the executed step, ``fresh`` (one row each) for the new last step."""
     if len(mean) < 2:
         return None, None
-    return (np.concatenate([mean[1:], np.zeros_like(mean[:1])]),
-            np.concatenate([std[1:], np.full_like(std[:1], init_std)]))
+    return np.concatenate([mean[1:], fresh[0]]), np.concatenate([std[1:], fresh[1]])
 
 
 def padded_teacher_actions(teacher_actions: np.ndarray, variant: TaskVariant, env: PickPlaceEnv) -> Conversion:

@@ -123,7 +123,8 @@ class Convert(Stage):
                 if demo.num_pickers <= pickers:
                     conversion = padded_teacher_actions(demo.actions.astype(np.float64), variant, env)
                 else:
-                    conversion = convert_demo(demo.particles, variant, env, model, c.planner, rng)
+                    conversion = convert_demo(demo.particles, variant, env, model, c.planner, rng,
+                                              teacher_actions=demo.actions.astype(np.float64))
                 record = logs.resimulate(env, demo, variant, conversion)
                 records.append(record)
                 kept = [r["final_normalized"] for r in records if r["kept"]]
