@@ -127,9 +127,10 @@ def teacher_prior(teacher_actions: np.ndarray, student_pickers: int) -> np.ndarr
 
     On cloth this is the student's version of the teacher's gesture: two corners of an edge
     folded (or hung) together become the edge's middle carried the same way. A policy learns such
-    a function of the state precisely; where each demo's search starts anywhere, D_student's
-    actions scatter by centimetres around it (ClothFold: 4 cm), and the policy learns the
-    average. Box tasks have no such centroid (between two boxes there is nothing to grasp)."""
+    a function of the state precisely; where each demo's search starts anywhere, D_student's first
+    actions land wherever one hang happened to work (DryCloth: a median 20 cm from the edge's
+    middle, on any edge or corner), and a policy learns their average. Box tasks have no such
+    centroid (between two boxes there is nothing to grasp)."""
     actions = np.asarray(teacher_actions, dtype=float)
     n = actions.shape[-1] // 6
     if actions.ndim != 2 or actions.shape[-1] != 6 * n or n < student_pickers:
