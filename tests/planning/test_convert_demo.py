@@ -76,11 +76,13 @@ def test_when_no_outcome_was_predicted_the_one_closest_to_the_goal_is_executed()
         np.testing.assert_allclose(env.task.get_observation(env.physics)["particles"], goal, atol=1e-9)
 
 
-class _StillTwoPickerModel(_StillModel):
-    num_pickers = 2
-
+class _IndifferentModel(_StillModel):
     def costs(self, start, actions, objective):
-        return np.zeros(len(actions))  # every candidate ties: the planner's picker order is arbitrary
+        return np.zeros(len(actions))  # every candidate ties: only the search distribution decides
+
+
+class _StillTwoPickerModel(_IndifferentModel):
+    num_pickers = 2  # every candidate ties: the planner's picker order is arbitrary
 
 
 @pytest.mark.parametrize("mode", ["mpc", "open_loop"])
@@ -113,11 +115,6 @@ def test_the_teacher_prior_merges_the_teachers_pickers_into_the_students():
     np.testing.assert_allclose(merged[0, 6:9], three[0, 9:15].reshape(2, 3).mean(axis=0))
     with pytest.raises(ValueError, match="n >= 3"):
         teacher_prior(two, 3)
-
-
-class _IndifferentModel(_StillModel):
-    def costs(self, start, actions, objective):
-        return np.zeros(len(actions))  # every candidate ties: only the search distribution decides
 
 
 @pytest.mark.parametrize("mode", ["mpc", "open_loop"])

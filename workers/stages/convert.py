@@ -120,11 +120,12 @@ class Convert(Stage):
                 self._check_demo(demo)
                 variant = TaskVariant.model_validate(demo.variant)
                 rng = np.random.default_rng([self.seed, c.seed, demo.index])
+                teacher_actions = demo.actions.astype(np.float64)
                 if demo.num_pickers <= pickers:
-                    conversion = padded_teacher_actions(demo.actions.astype(np.float64), variant, env)
+                    conversion = padded_teacher_actions(teacher_actions, variant, env)
                 else:
                     conversion = convert_demo(demo.particles, variant, env, model, c.planner, rng,
-                                              teacher_actions=demo.actions.astype(np.float64))
+                                              teacher_actions=teacher_actions)
                 record = logs.resimulate(env, demo, variant, conversion)
                 records.append(record)
                 kept = [r["final_normalized"] for r in records if r["kept"]]
