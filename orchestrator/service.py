@@ -28,7 +28,7 @@ from orchestrator.bus.messages import (
     SubmitReply,
     SubmitRequest,
 )
-from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session
+from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session, undeclare_all
 from orchestrator.config import BundleReader, ConfigError, resolve
 from orchestrator.plan import PlanError
 from orchestrator.scheduler import Scheduler
@@ -111,12 +111,7 @@ class Orchestrator:
             parked, self._parked = self._parked, []
         for p in parked:
             _reply(p.query, LeaseReply(reason="orchestrator shutting down"))
-        for e in self._entities:
-            try:
-                e.undeclare()
-            except Exception:  # already gone with a closing session
-                pass
-        self._entities = []
+        undeclare_all(self._entities)
         if self._session is not None:
             self._session.close()
             self._session = None

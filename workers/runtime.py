@@ -39,7 +39,7 @@ from orchestrator.bus.messages import (
     WorkerInfo,
     json_safe,
 )
-from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session
+from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session, undeclare_all
 from orchestrator.store.artifacts import ArtifactStore, checkpoint_key
 from workers.context import JobCancelled, MergeContext, StageContext
 from workers.stages import registry
@@ -133,12 +133,7 @@ class Worker:
             cancelled.set()
         for t in self._threads:
             t.join(timeout=timeout)
-        for e in self._entities:
-            try:
-                e.undeclare()
-            except Exception:  # already gone with a closing session
-                pass
-        self._entities = []
+        undeclare_all(self._entities)
         if self._session is not None:
             self._session.close()
             self._session = None

@@ -104,6 +104,17 @@ def open_session(
             time.sleep(retry_s)
 
 
+def undeclare_all(entities: list) -> None:
+    """Undeclare subscribers, queryables and liveliness tokens, newest first, and empty the list.
+    zenoh raises for an entity undeclared already; at shutdown that is no reason to leave the
+    rest declared."""
+    while entities:
+        try:
+            entities.pop().undeclare()
+        except zenoh.ZError:
+            pass
+
+
 def _first_line(e: BaseException) -> str:
     """zenoh's messages end in the Rust source location; keep what a user can act on."""
     text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from orchestrator.bus.session import undeclare_all
 from workers.panda.config import ExecutorConfig
 from workers.panda.errors import DriverError, DriverTimeout, ExecutorStopped
 from workers.panda.keys import RobotKeys
@@ -103,12 +104,7 @@ class PandaExecutor:
         return self
 
     def close(self) -> None:
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:  # the session may be closing already
-                pass
-        self._entities = []
+        undeclare_all(self._entities)
 
     def __enter__(self) -> PandaExecutor:
         return self.open()

@@ -24,6 +24,7 @@ import threading
 import mujoco
 import numpy as np
 
+from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session, undeclare_all
 from workers.panda.config import SimDriverConfig
 from workers.panda.keys import RobotKeys
 from workers.panda.messages import (
@@ -239,12 +240,7 @@ class SimPandaDriver:
             self._queue.put((None, None))
             self._thread.join(timeout=5.0)
             self._thread = None
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:
-                pass
-        self._entities = []
+        undeclare_all(self._entities)
 
     def __enter__(self) -> SimPandaDriver:
         return self
@@ -301,8 +297,6 @@ class SimPandaDriver:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session
-
     ap = argparse.ArgumentParser(prog="python -m workers.panda.sim_driver", description=__doc__.split("\n\n")[0])
     ap.add_argument("--connect", action="append", default=None, help=f"zenoh endpoint (default {DEFAULT_ENDPOINT})")
     ap.add_argument("--mode", default="client", choices=("client", "peer", "router"))
