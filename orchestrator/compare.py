@@ -310,7 +310,7 @@ def default_name(ids: list[str], run_ids: list[str]) -> str:
 
 
 def plot_comparison(comp: Comparison, out: Path) -> None:
-    from workers.plots import comparison_box_plot, overlaid_learning_curves, performance_bars
+    from workers.plots import box_plot, learning_curve, performance_bars
 
     for task in dict.fromkeys(r["task"] for r in comp.rows):
         rows = [r for r in comp.rows if r["task"] == task]
@@ -333,12 +333,12 @@ def plot_comparison(comp: Comparison, out: Path) -> None:
                                   f"(`{r['stage']}`), left out of the box plot")
         if groups:
             name = f"box_{slug}.png"
-            comparison_box_plot(groups, out / name, title=f"{task}: final normalized performance per episode",
-                                references=refs)
+            box_plot(groups, out / name, title=f"{task}: final normalized performance per episode",
+                     references=refs)
             files.append(name)
         if comp.curves.get(task):
             name = f"learning_curves_{slug}.png"
-            overlaid_learning_curves(
+            learning_curve(
                 {label: ([p["env_steps"] for p in c], [p[PERF_KEY] for p in c]) for label, c in comp.curves[task].items()},
                 out / name, title=f"{task}: dmfd validation (deterministic policy)",
                 reference=PAPER[(task, "policy")].mean if (task, "policy") in PAPER else None)

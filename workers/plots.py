@@ -55,20 +55,29 @@ def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, y
 
 
 def box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
+             references: dict[str, float | None] | None = None,
              ylabel: str = "final normalized performance") -> Path:
     """One box per named group, as the paper compares policies and datasets: quartiles, median,
-    whiskers at 1.5 IQR, outliers as points, and a marker at the mean (the tables report it)."""
+    whiskers at 1.5 IQR, outliers as points, and a green diamond at the mean (the tables report
+    it); a red dash at a group's reference value (the paper's mean) where ``references`` has one."""
     if not groups:
         raise ValueError("a box plot needs at least one group of values")
     empty = [name for name, values in groups.items() if len(values) == 0]
     if empty:
         raise ValueError(f"no values to plot for: {', '.join(empty)}")
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.4 * len(groups) + 1.5), 4.0), dpi=110)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.3 * len(groups) + 1.5), 4.2), dpi=110)
     ax.boxplot([list(v) for v in groups.values()], showmeans=True, widths=0.6,
                medianprops={"color": "#3b75af", "linewidth": 2},
-               meanprops={"marker": "D", "markerfacecolor": "#d9534f", "markeredgecolor": "#d9534f"})
-    ax.set_xticks(range(1, len(groups) + 1),
-                  [f"{name}\nn={len(values)}" for name, values in groups.items()], fontsize=8)
+               meanprops={"marker": "D", "markerfacecolor": "#2ca02c", "markeredgecolor": "#2ca02c"})
+    refs = [(i + 1, (references or {}).get(name)) for i, name in enumerate(groups)]
+    refs = [(i, r) for i, r in refs if r is not None]
+    if refs:
+        ax.plot([i for i, _ in refs], [r for _, r in refs], linestyle="none", marker="_", markersize=22,
+                markeredgewidth=2, color="#d9534f", label="paper (mean)")
+        ax.legend(fontsize=8)
+    crowded = len(groups) > 4  # long labels side by side overlap: slant them
+    ax.set_xticks(range(1, len(groups) + 1), [f"{name}\nn={len(values)}" for name, values in groups.items()],
+                  fontsize=7 if crowded else 8, rotation=30 if crowded else 0, ha="right" if crowded else "center")
     ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
     ax.set_ylabel(ylabel)
     ax.grid(axis="y", alpha=0.3)
@@ -76,18 +85,24 @@ def box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
 
 
 def learning_curve(curves: dict[str, tuple[Sequence[float], Sequence[float]]], path: Path, title: str,
-                   xlabel: str = "environment steps", ylabel: str = "normalized performance",
-                   best: tuple[float, float] | None = None) -> Path:
-    """Named (x, y) curves over environment steps (linear scale: performance, not a loss); a star
-    marks the checkpoint that was kept."""
-    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=110)
+                   best: tuple[float, float] | None = None, reference: float | None = None,
+                   xlabel: str = "environment steps", ylabel: str = "normalized performance") -> Path:
+    """Named (x, y) curves over environment steps (linear scale: performance, not a loss), one
+    run's or several runs'; a star marks the checkpoint that was kept (``best``), a dashed line
+    the paper's final performance (``reference``)."""
+    if not curves:
+        raise ValueError("no learning curves to plot")
+    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=110)
     for name, (x, y) in curves.items():
         ax.plot(x, y, label=name, marker="o" if len(x) <= 50 else None, markersize=3)
     if best is not None:
         ax.plot([best[0]], [best[1]], marker="*", markersize=12, color="#d62728", linestyle="none", label="kept")
+    if reference is not None:
+        ax.axhline(reference, color="#d9534f", linestyle="--", linewidth=1, label=f"paper final ≈{reference:.2f}")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
     return _save(fig, ax, path, title)
 
 
@@ -112,51 +127,4 @@ def performance_bars(bars: Sequence[tuple[str, float, float | None, float | None
     ax.set_ylabel(ylabel)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    return _save(fig, ax, path, title)
-
-
-def comparison_box_plot(groups: dict[str, Sequence[float]], path: Path, title: str,
-                        references: dict[str, float | None] | None = None,
-                        ylabel: str = "final normalized performance") -> Path:
-    """`box_plot` of several runs' groups, with a red dash at each group's reference value (the
-    paper's mean) where there is one."""
-    if not groups:
-        raise ValueError("a box plot needs at least one group of values")
-    empty = [name for name, values in groups.items() if len(values) == 0]
-    if empty:
-        raise ValueError(f"no values to plot for: {', '.join(empty)}")
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(groups) + 1.5), 4.2), dpi=110)
-    ax.boxplot([list(v) for v in groups.values()], showmeans=True, widths=0.6,
-               medianprops={"color": "#3b75af", "linewidth": 2},
-               meanprops={"marker": "D", "markerfacecolor": "#2ca02c", "markeredgecolor": "#2ca02c"})
-    refs = [(i + 1, (references or {}).get(name)) for i, name in enumerate(groups)]
-    refs = [(i, r) for i, r in refs if r is not None]
-    if refs:
-        ax.plot([i for i, _ in refs], [r for _, r in refs], linestyle="none", marker="_", markersize=22,
-                markeredgewidth=2, color="#d9534f", label="paper (mean)")
-        ax.legend(fontsize=8)
-    ax.set_xticks(range(1, len(groups) + 1),
-                  [f"{name}\nn={len(values)}" for name, values in groups.items()], fontsize=7, rotation=30, ha="right")
-    ax.axhline(0.0, color="grey", linewidth=0.8, linestyle=":")
-    ax.set_ylabel(ylabel)
-    ax.grid(axis="y", alpha=0.3)
-    return _save(fig, ax, path, title)
-
-
-def overlaid_learning_curves(curves: dict[str, tuple[Sequence[float], Sequence[float]]], path: Path, title: str,
-                             reference: float | None = None, xlabel: str = "environment steps",
-                             ylabel: str = "normalized performance") -> Path:
-    """Several runs' learning curves on one axis, with a dashed line at a reference (the paper's
-    final performance) where there is one."""
-    if not curves:
-        raise ValueError("no learning curves to plot")
-    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=110)
-    for name, (x, y) in curves.items():
-        ax.plot(x, y, label=name, marker="o" if len(x) <= 50 else None, markersize=3)
-    if reference is not None:
-        ax.axhline(reference, color="#d9534f", linestyle="--", linewidth=1, label=f"paper final ≈{reference:.2f}")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.legend(fontsize=7)
-    ax.grid(alpha=0.3)
     return _save(fig, ax, path, title)
