@@ -228,11 +228,7 @@ class DryClothConfig(_TaskBase):
     spread_weight: float = Field(
         0.2, ge=0, le=1, description="performance = (1 - w) * hanging fraction + w * spread along the plank"
     )
-    camera: CameraConfig = Field(
-        CameraConfig(lookat=(-0.13, 0.0, 0.1), distance=1.3, azimuth_deg=60.0, elevation_deg=-35.0),
-        description="frames the whole cloth at every variant, on the ground and hung: at 1.1 m the cloth's far edge "
-        "left the image at the far end of cloth_x_range, and a policy that cannot see the edge picks short of it",
-    )
+    camera: CameraConfig = CameraConfig(lookat=(-0.1, 0.0, 0.12), distance=1.1, azimuth_deg=60.0, elevation_deg=-35.0)
 
 
 class BoxConfig(_Frozen):
