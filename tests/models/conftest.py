@@ -1,4 +1,5 @@
-"""Small models and real ThreeBoxes transitions, so every model test runs in about a second."""
+"""Small models, real ThreeBoxes transitions and demonstrations, so every model test runs in about a
+second."""
 
 from __future__ import annotations
 
@@ -10,9 +11,13 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import torch  # noqa: E402
 
+from workers.context import StageContext  # noqa: E402
 from workers.models.dynamics import ModelConfig  # noqa: E402
 from workers.sim import default_task_config, make_env  # noqa: E402
 from workers.sim.policies import random_action  # noqa: E402
+from workers.stages.base import Shard  # noqa: E402
+from workers.stages.datagen import EPISODES_FILE, Demo1p, EpisodesConfig  # noqa: E402
+from workers.trajlog import TrajectoryReader  # noqa: E402
 
 torch.set_num_threads(1)
 
@@ -50,3 +55,15 @@ def box_episodes() -> tuple[np.ndarray, np.ndarray]:
             particles.append(states)
             actions.append(acts)
     return np.asarray(particles, np.float32), np.asarray(actions, np.float32)
+
+
+@pytest.fixture(scope="session")
+def demos(tmp_path_factory) -> list:
+    """Four scripted one-picker ThreeBoxes episodes, written and read back as the stage reads them."""
+    out = tmp_path_factory.mktemp("demo1p")
+    cfg = EpisodesConfig(env=default_task_config("three_boxes"), episodes=4)
+    ctx = StageContext(config=cfg, seed=0, run_id="r", stage="demo1p", job_id="j", output_dir=out, inputs={},
+                       input_metrics={}, shard=Shard(0, 1, {"start": 0, "stop": 4}))
+    Demo1p(cfg).run(ctx)
+    with TrajectoryReader(out / EPISODES_FILE) as reader:
+        return list(reader.episodes())

@@ -10,7 +10,6 @@ import pytest
 import torch
 from pydantic import ValidationError
 
-from workers.context import StageContext
 from workers.models.dmfd import (
     Agent, DMfDConfig, Dims, ReplayBuffer, TwinCritic, actor_losses, advantage_weights, episode_states, polyak_update,
     prefill, random_shift,
@@ -21,9 +20,6 @@ from workers.models.image_policy import (
 )
 from workers.sim import default_task_config, make_env
 from workers.sim.variants import TaskVariant
-from workers.stages.base import Shard
-from workers.stages.datagen import EPISODES_FILE, Demo1p, EpisodesConfig
-from workers.trajlog import TrajectoryReader
 
 BOXES = default_task_config("three_boxes")
 SMALL = dict(env=BOXES, actor={"hidden": (16,), "encoder": {"conv_channels": 8}}, critic_hidden=(16,),
@@ -32,18 +28,6 @@ SMALL = dict(env=BOXES, actor={"hidden": (16,), "encoder": {"conv_channels": 8}}
 
 def small(**overrides) -> DMfDConfig:
     return DMfDConfig(**{**SMALL, **overrides})
-
-
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory) -> list:
-    """Four scripted one-picker ThreeBoxes episodes, written and read back as the stage reads them."""
-    out = tmp_path_factory.mktemp("demo1p")
-    cfg = EpisodesConfig(env=BOXES, episodes=4)
-    ctx = StageContext(config=cfg, seed=0, run_id="r", stage="demo1p", job_id="j", output_dir=out, inputs={},
-                       input_metrics={}, shard=Shard(0, 1, {"start": 0, "stop": 4}))
-    Demo1p(cfg).run(ctx)
-    with TrajectoryReader(out / EPISODES_FILE) as reader:
-        return list(reader.episodes())
 
 
 def _batch(n: int = 4, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -167,8 +151,8 @@ def test_a_mixture_policy_keeps_two_demonstrated_actions_apart_where_one_gaussia
 
 def test_augmentation_crops_the_replicate_padded_image_at_seeded_random_offsets():
     images, _ = _batch(8)
-    out = random_shift(images, 2, torch.Generator().manual_seed(3))
-    assert out.shape == images.shape
+    out, shift = random_shift(images, 2, torch.Generator().manual_seed(3))
+    assert out.shape == images.shape and shift.shape == (8, 2)
     padded = torch.nn.functional.pad(images, (2, 2, 2, 2), mode="replicate")
     offsets = []
     for b in range(8):
@@ -176,9 +160,19 @@ def test_augmentation_crops_the_replicate_padded_image_at_seeded_random_offsets(
         assert found, f"image {b} is no crop of its padded image"
         offsets.append(found[0])
     assert len(set(offsets)) > 1
-    assert torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(3)))
-    assert not torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(4)))
-    assert torch.equal(random_shift(images, 0, torch.Generator()), images)
+    assert torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(3))[0])
+    assert not torch.equal(out, random_shift(images, 2, torch.Generator().manual_seed(4))[0])
+    same, none = random_shift(images, 0, torch.Generator())
+    assert torch.equal(same, images) and not none.any()
+
+
+def test_augmentation_reports_how_far_the_content_moved():
+    image = torch.zeros(1, 3, 32, 32)
+    image[0, :, 10, 20] = 1.0  # one bright pixel at row 10, column 20
+    for seed in range(6):
+        out, shift = random_shift(image, 3, torch.Generator().manual_seed(seed))
+        right, down = shift[0].long().tolist()
+        assert out[0, 0, 10 + down, 20 + right] == 1.0 and out[0, 0].sum() == 1.0
 
 
 def test_prefill_stores_every_demo_transition_with_the_env_state(demos):

@@ -27,11 +27,16 @@ Choices where the paper leaves room, each a config field:
 - the replay buffer is one ring: when it is full the oldest transitions go, demonstrations too.
 - `demo_batch_fraction` of every batch comes from the demonstrations (the rest uniformly from
   the whole buffer), so exploration never crowds them out of L_A.
+- `shift_actions` (off by default): the actor reads each action where its shifted image shows
+  it (`workers.models.action_shift`), and the critics, which judge actions in the world, get
+  the actor's actions moved back. The augmentation then no longer teaches the actor that a
+  cloth seen a few pixels away calls for the same pick.
 """
 
 from __future__ import annotations
 
 import copy
+import functools
 import io
 import math
 import time
@@ -44,6 +49,7 @@ import torch
 from pydantic import Field, field_validator, model_validator
 from torch import nn
 
+from workers.models.action_shift import ActionShift
 from workers.models.image_policy import (
     Actor, ActorConfig, EncoderConfig, ImageEncoder, ImagePolicy, PolicyConfig, atanh, images_to_tensor, mlp,
 )
@@ -56,6 +62,8 @@ from workers.stats import performance_summary
 from workers.trajlog import Episode
 
 DemoSource = Literal["student", "demo1p", "teacher", "none"]
+#: Normalized actions (B, 6k) -> the same actions in another frame (see `actor_losses`).
+ActionMap = Callable[[torch.Tensor], torch.Tensor]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -88,6 +96,10 @@ class DMfDConfig(StageConfig):
                                                "the critic loss only); False: the actor trains its own with its loss "
                                                "(imitates few demonstrations much sooner, one more conv pass)")
     image_pad: int = Field(2, ge=0, description="augmentation: replicate-pad this many pixels, random-crop back")
+    shift_actions: bool = Field(
+        False, description="the actor reads each buffer action moved with its image's shift (each point where the "
+                           "shifted image shows it, at its height: `workers.models.action_shift`); off, a label stays "
+                           "put while its image moves, which biases the actor's picks towards the middle")
     # losses
     exploration_weight: float = Field(0.1, ge=0, le=1, description="w_E: actor loss (1 - w_E) L_A + w_E L_E")
     entropy_coef: float = Field(0.5, ge=0, description="alpha of L_E = alpha log pi(a~|o) - Q(s, a~), and of the "
@@ -157,6 +169,12 @@ class DMfDConfig(StageConfig):
                                  + "; set them equal or share_conv: false")
         return self
 
+    @model_validator(mode="after")
+    def _shiftable_actions(self) -> DMfDConfig:
+        if self.shift_actions:
+            ActionShift(self.env.camera, self.env.action_bounds)  # raises what the camera cannot do
+        return self
+
     @property
     def demo_weights(self) -> dict[str, float]:
         """The sources that pre-fill the buffer, with weights summing to 1 (empty for none)."""
@@ -180,18 +198,20 @@ class DMfDConfig(StageConfig):
 # ------------------------------------------------------------------------------------------------
 
 
-def random_shift(x: torch.Tensor, pad: int, generator: torch.Generator) -> torch.Tensor:
+def random_shift(x: torch.Tensor, pad: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """(B, C, H, W) -> the same shape, each image shifted by up to ``pad`` pixels per axis, its
-    border pixels repeated into the gap."""
-    if pad == 0:
-        return x
+    border pixels repeated into the gap; and how far each image's content moved, (B, 2) pixels
+    (right, down)."""
     b, _, h, w = x.shape
+    if pad == 0:
+        return x, torch.zeros(b, 2, device=x.device)
     padded = nn.functional.pad(x, (pad, pad, pad, pad), mode="replicate")
     offsets = torch.randint(0, 2 * pad + 1, (b, 2), generator=generator, device="cpu").to(x.device)
     rows = offsets[:, :1] + torch.arange(h, device=x.device)  # (B, H)
     cols = offsets[:, 1:] + torch.arange(w, device=x.device)  # (B, W)
     batch = torch.arange(b, device=x.device)[:, None, None]
-    return padded.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+    shifted = padded.permute(0, 2, 3, 1)[batch, rows[:, :, None], cols[:, None, :]].permute(0, 3, 1, 2)
+    return shifted, (pad - offsets.flip(1)).float()  # a window starting further in shows the content earlier
 
 
 # ------------------------------------------------------------------------------------------------
@@ -331,20 +351,27 @@ def advantage_weights(q_buffer: torch.Tensor, q_policy: torch.Tensor, temperatur
     return torch.softmax((q_buffer - q_policy) / temperature, dim=0)
 
 
+def unchanged(actions: torch.Tensor) -> torch.Tensor:
+    return actions
+
+
 def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_features: torch.Tensor,
-                 states: torch.Tensor, actions: torch.Tensor, cfg: DMfDConfig) -> dict[str, torch.Tensor]:
+                 states: torch.Tensor, actions: torch.Tensor, cfg: DMfDConfig,
+                 to_image: ActionMap = unchanged, to_world: ActionMap = unchanged) -> dict[str, torch.Tensor]:
     """L_A (advantage-weighted log-likelihood of the buffer actions), L_E (alpha log pi - Q of a
     reparameterized policy sample) and their mix, from the (detached) conv output of the images.
-    The critic's weights must not require grad."""
+    The critic's weights must not require grad. The critics judge actions in the world; with
+    `shift_actions` the actor acts in its shifted image, and ``to_image`` / ``to_world`` move
+    actions between the two."""
     dist = actor.from_conv(conv)
     pre_tanh = dist.rsample()
     sampled = torch.tanh(pre_tanh)
     log_pi_sampled = dist.log_prob(pre_tanh)
-    q_sampled = torch.min(*critic(critic_features, states, sampled))
+    q_sampled = torch.min(*critic(critic_features, states, to_world(sampled)))
     with torch.no_grad():
         q_buffer = torch.min(*critic(critic_features, states, actions))
         weights = advantage_weights(q_buffer, q_sampled.detach(), cfg.advantage_temperature)
-    log_pi_buffer = dist.log_prob(atanh(actions, cfg.action_edge))
+    log_pi_buffer = dist.log_prob(atanh(to_image(actions), cfg.action_edge))
     l_a = -(weights * log_pi_buffer).sum()
     l_e = (cfg.entropy_coef * log_pi_sampled - q_sampled).mean()
     w_e = cfg.effective_exploration_weight
@@ -353,13 +380,16 @@ def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_fe
 
 
 def critic_loss(actor: Actor, critic: TwinCritic, target: TwinCritic, batch: Batch, conv: torch.Tensor,
-                next_conv: torch.Tensor, next_images: torch.Tensor, cfg: DMfDConfig) -> tuple[torch.Tensor, torch.Tensor]:
+                next_conv: torch.Tensor, next_images: torch.Tensor, cfg: DMfDConfig,
+                next_to_world: ActionMap = unchanged) -> tuple[torch.Tensor, torch.Tensor]:
     """Soft Bellman error of both critics, from the critic's conv output of the (augmented)
-    images and, without gradient, of the next images; returns it and the critic features."""
+    images and, without gradient, of the next images; returns it and the critic features.
+    ``next_to_world`` moves the actor's action for a next image into the world (see
+    `actor_losses`)."""
     with torch.no_grad():
         dist = actor.from_conv(next_conv)
         pre_tanh = dist.rsample()
-        next_q = torch.min(*target(target.encoder(next_images), batch.next_states, torch.tanh(pre_tanh)))
+        next_q = torch.min(*target(target.encoder(next_images), batch.next_states, next_to_world(torch.tanh(pre_tanh))))
         soft = next_q - cfg.entropy_coef * dist.log_prob(pre_tanh)
         y = batch.rewards + cfg.gamma * (1.0 - batch.dones) * soft
     features = critic.encoder.features(conv)
@@ -387,6 +417,7 @@ class Agent:
         own = [p for name, p in self.actor.named_parameters() if not (cfg.share_conv and name.startswith("encoder.convs."))]
         self.actor_opt = torch.optim.Adam(own, lr=cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
+        self.action_shift = ActionShift(cfg.env.camera, cfg.env.action_bounds, device) if cfg.shift_actions else None
         self.augment_gen = torch.Generator().manual_seed(seed + 1)
         self.sample_gen = torch.Generator(device=device).manual_seed(seed + 2)
         self.rng = np.random.default_rng(seed + 3)
@@ -395,20 +426,27 @@ class Agent:
     def update(self, buffer: ReplayBuffer) -> dict[str, float]:
         cfg = self.cfg
         batch = buffer.sample(cfg.batch_size, self.rng, self.device, cfg.demo_batch_fraction)
-        images = random_shift(batch.images, cfg.image_pad, self.augment_gen)
-        next_images = random_shift(batch.next_images, cfg.image_pad, self.augment_gen)
+        images, shift = random_shift(batch.images, cfg.image_pad, self.augment_gen)
+        next_images, next_shift = random_shift(batch.next_images, cfg.image_pad, self.augment_gen)
+        to_image, to_world, next_to_world = unchanged, unchanged, unchanged
+        if self.action_shift is not None:
+            to_image = functools.partial(self.action_shift, shift=shift)
+            to_world = functools.partial(self.action_shift, shift=-shift)
+            next_to_world = functools.partial(self.action_shift, shift=-next_shift)
 
         conv = self.critic.encoder.convs(images)
         with torch.no_grad():
             next_conv = self.actor.encoder.convs(next_images)  # the critic's own when they are tied
-        q_loss, features = critic_loss(self.actor, self.critic, self.target, batch, conv, next_conv, next_images, cfg)
+        q_loss, features = critic_loss(self.actor, self.critic, self.target, batch, conv, next_conv, next_images, cfg,
+                                       next_to_world)
         self.critic_opt.zero_grad(set_to_none=True)
         q_loss.backward()
         self.critic_opt.step()
 
         self.critic.requires_grad_(False)
         actor_conv = conv.detach() if cfg.share_conv else self.actor.encoder.convs(images)
-        losses = actor_losses(self.actor, self.critic, actor_conv, features.detach(), batch.states, batch.actions, cfg)
+        losses = actor_losses(self.actor, self.critic, actor_conv, features.detach(), batch.states, batch.actions, cfg,
+                              to_image, to_world)
         self.actor_opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         self.actor_opt.step()
