@@ -17,6 +17,8 @@ stages:
     demos_per_shard: 5
     planner:
       warm_start: teacher  # search around the teacher's edge: the policy 0.680 vs 0.125 from scratch (README)
-  dmfd: {env_steps: 3000}
+  dmfd:
+    env_steps: 3000
+    shift_actions: true   # labels move with the augmented image: the policy 0.737 vs 0.670 (README)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
