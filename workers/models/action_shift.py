@@ -37,9 +37,9 @@ class ActionShift:
             raise ValueError(f"shifting actions with the image needs the camera above every action point: the camera "
                              f"is at height {pos[2]:.3f} m, the action bounds reach {bounds.high[2]:.3f} m")
         forward = np.cross(up, right)
-        as_tensor = lambda v: torch.as_tensor(np.asarray(v, dtype=np.float32), device=device)  # noqa: E731
-        self.pos, self.right, self.up, self.forward = map(as_tensor, (pos, right, up, forward))
-        self.low, self.high = as_tensor(bounds.low), as_tensor(bounds.high)
+        self.pos, self.right, self.up, self.forward, self.low, self.high = (
+            torch.as_tensor(np.asarray(v, dtype=np.float32), device=device)
+            for v in (pos, right, up, forward, bounds.low, bounds.high))
         #: pixels per unit of the image plane at unit depth (MuJoCo's fovy is vertical)
         self.focal = camera.height / 2 / math.tan(math.radians(camera.fovy_deg) / 2)
 
