@@ -19,6 +19,6 @@ stages:
       warm_start: teacher  # search around the teacher's edge: the policy 0.680 vs 0.125 from scratch (README)
   dmfd:
     env_steps: 3000
-    shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5 (README)
+    shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5, 10 (README)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
