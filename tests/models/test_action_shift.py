@@ -3,6 +3,8 @@ DMfD's update so that an unshifted image leaves every update as it was."""
 
 from __future__ import annotations
 
+import contextlib
+
 import mujoco
 import numpy as np
 import pytest
@@ -14,6 +16,7 @@ from workers.models.dmfd import Agent, DMfDConfig, Dims, ReplayBuffer, prefill, 
 from workers.models.image_policy import Actor, ActorConfig, ImagePolicy, PolicyConfig, atanh, images_to_tensor
 from workers.sim import default_task_config, make_env
 from workers.sim.config import Bounds, CameraConfig
+from workers.sim.render import CameraRenderer
 
 from tests.models.test_dmfd import SMALL
 
@@ -22,19 +25,31 @@ SIDE = 64
 CAMERAS = {"three_boxes": {}, "dry_cloth": default_task_config("dry_cloth").camera.model_dump(exclude={"width", "height"})}
 
 
-def _render_one_box(env, position: np.ndarray) -> np.ndarray:
+@contextlib.contextmanager
+def _boxes(cfg):
+    """The boxes' env, reset, and a renderer of its camera at the config's size."""
+    with make_env(cfg, 1, seed=0) as env:
+        env.reset()
+        renderer = CameraRenderer(env.physics, cfg.camera.width, cfg.camera.height)
+        try:
+            yield env, renderer
+        finally:
+            renderer.close()
+
+
+def _render_one_box(env, renderer: CameraRenderer, position: np.ndarray) -> np.ndarray:
     """The image with box 0 at ``position`` and the other boxes out of sight."""
     physics = env.physics
     for i, body in enumerate(env.task.box_ids(physics)):
         physics.set_free_body(body, position if i == 0 else np.array([5.0, 5.0, -3.0]))
     mujoco.mj_forward(physics.m, physics.d)
-    return env._renderer.render(physics)
+    return renderer.render(physics)
 
 
-def _box_pixel(env, position: np.ndarray, near: np.ndarray) -> np.ndarray:
+def _box_pixel(env, renderer: CameraRenderer, position: np.ndarray, near: np.ndarray) -> np.ndarray:
     """Where the rendered red box appears (pixel centroid, right and down from the image centre);
     only pixels near the expected place count (a goal marker is red too)."""
-    image = _render_one_box(env, position).astype(int)
+    image = _render_one_box(env, renderer, position).astype(int)
     rows, cols = np.nonzero((image[..., 0] > 150) & (image[..., 1] < 100) & (image[..., 2] < 100))
     centred = np.stack([cols, rows], axis=1) - (SIDE - 1) / 2
     centred = centred[np.linalg.norm(centred - near, axis=1) < 8]
@@ -44,18 +59,17 @@ def _box_pixel(env, position: np.ndarray, near: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize("camera", CAMERAS)
 def test_a_point_moved_by_a_shift_is_rendered_that_many_pixels_away(camera):
-    cfg = default_task_config("three_boxes", camera={**CAMERAS[camera], "width": SIDE, "height": SIDE})
+    cfg = default_task_config("three_boxes", camera={**CAMERAS[camera], "width": SIDE, "height": SIDE, "render": False})
     shifter = ActionShift(cfg.camera, cfg.action_bounds)
     start = torch.tensor([cfg.camera.lookat[0] + 0.03, cfg.camera.lookat[1] - 0.02, cfg.boxes.size / 2])
-    with make_env(cfg, 1, seed=0) as env:
-        env.reset()
-        seen = _box_pixel(env, start.numpy(), shifter.pixels(start).numpy())
+    with _boxes(cfg) as (env, renderer):
+        seen = _box_pixel(env, renderer, start.numpy(), shifter.pixels(start).numpy())
         assert np.linalg.norm(seen - shifter.pixels(start).numpy()) < 1.0  # the projection itself
         for shift in ([3.0, 0.0], [0.0, 3.0], [-2.0, 2.0]):
             moved = shifter.points_at(shifter.pixels(start) + torch.tensor(shift), start[2])
             assert float(moved[2]) == pytest.approx(float(start[2]))  # it stays at its height
             assert np.linalg.norm(moved.numpy()[:2] - start.numpy()[:2]) > 0.02  # and did move
-            after = _box_pixel(env, moved.numpy(), seen + np.array(shift))
+            after = _box_pixel(env, renderer, moved.numpy(), seen + np.array(shift))
             assert np.allclose(after - seen, shift, atol=0.6), (shift, after - seen)
 
 
@@ -130,7 +144,8 @@ def test_labels_that_move_with_the_image_keep_a_cloned_policy_from_shrinking_its
     fixed labels the cloned picks regress towards the middle (slope 0.6-0.8 in three seeds of
     this scratch set-up), with moved labels they follow the box (1.0-1.1)."""
     dry = default_task_config("dry_cloth")
-    cfg = default_task_config("three_boxes", camera=CAMERAS["dry_cloth"], action_bounds=dry.action_bounds.model_dump())
+    cfg = default_task_config("three_boxes", camera={**CAMERAS["dry_cloth"], "render": False},
+                              action_bounds=dry.action_bounds.model_dump())
     shifter = ActionShift(cfg.camera, cfg.action_bounds)
     rng = np.random.default_rng(0)
     x_range, y_range = (dry.cloth_x_range[0] - 0.05, dry.cloth_x_range[1] + 0.05), dry.cloth_y_range
@@ -138,9 +153,8 @@ def test_labels_that_move_with_the_image_keep_a_cloned_policy_from_shrinking_its
                           dtype=torch.float32)
     place = torch.tensor([[0.2, 0.0, 0.3]]).expand(60, 3)
     actions = shifter.normalized(torch.stack([points, place], dim=1))
-    with make_env(cfg, 1, seed=0) as env:
-        env.reset()
-        images = np.stack([_render_one_box(env, p.numpy()) for p in points])
+    with _boxes(cfg) as (env, renderer):
+        images = np.stack([_render_one_box(env, renderer, p.numpy()) for p in points])
     train, test = slice(0, 20), slice(20, 60)
     plain = _cloned_pick_slopes(images[train], actions[train], images[test], actions[test], None)
     moved = _cloned_pick_slopes(images[train], actions[train], images[test], actions[test], shifter)
