@@ -20,5 +20,6 @@ stages:
   dmfd:
     env_steps: 3000
     shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5, 10 (README)
+    reward_scale: 10      # advantages that rank actions against lambda = 2: no seed collapses (README)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

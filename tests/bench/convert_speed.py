@@ -16,10 +16,12 @@ the whole demo, and of the scoring alone. This machine's speed swings by half wi
 so both sides count their fastest of ``--repeats``: the demo is converted that many times, and
 after each conversion a block of the loop's candidates is timed, so each side's fastest comes
 from the same stretch of the run.
-The model is the dynamics stage's default architecture, untrained (the weights do not change
-the cost), or a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth row).
+Each task is converted with two untrained models (the weights do not change the cost): the
+paper's (the dynamics stage's defaults: the 1D-CNN + LSTM) and the one its experiment file
+trains (``configs/<task>.yaml``'s ``stages.dynamics``: DryCloth's has no CNN), when they differ;
+or with a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth rows).
 
-The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched).
+The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched, the experiment file's model).
 """
 
 from __future__ import annotations
@@ -37,6 +39,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+import workers.stages.builtin  # noqa: E402,F401  (registers the stage kinds the experiment files name)
+from orchestrator.config.resolve import load  # noqa: E402
 from tests.bench.dynamics_speedup import default_predictor  # noqa: E402
 from workers.models.predictor import DynamicsPredictor, pick_device  # noqa: E402
 from workers.planning.convert import PlannerConfig, convert_demo  # noqa: E402
@@ -44,6 +48,22 @@ from workers.planning.costs import step_weights  # noqa: E402
 from workers.planning.models import LearnedModel, Objective, PlanStart  # noqa: E402
 from workers.sim import default_task_config, make_env  # noqa: E402
 from workers.sim.policies import teacher_policy  # noqa: E402
+from workers.stages.dynamics import DynamicsConfig  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def models(task: str) -> dict[str, dict]:
+    """The `DynamicsConfig` keys of each model to time: the paper's (the defaults) and the task's
+    experiment file's, when its model differs."""
+    configured = load(REPO / "configs" / f"{task}.yaml").stages["dynamics"]
+    model_fields = set(DynamicsConfig.model_fields) - {"env"} - DynamicsConfig.execution_only
+    keys = {k: v for k, v in configured.model_dump(include=model_fields).items()
+            if v != DynamicsConfig.model_fields[k].get_default(call_default_factory=True)}
+    out = {"paper": {}}
+    if keys:
+        out[f"configs/{task}.yaml"] = keys
+    return out
 
 
 def teacher_demo(task_cfg, seed: int):
@@ -110,35 +130,39 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
           f"torch threads {torch.get_num_threads()}")
-    print(f"{'task':>10} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} {'of it scoring':>14} "
-          f"{'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17}")
+    print(f"{'task':>10} {'model':>24} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} "
+          f"{'of it scoring':>14} {'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17}")
     headline = None
     for task in ("dry_cloth", "cloth_fold"):
         task_cfg = default_task_config(task, cloth={"resolution": args.resolution}, camera={"render": False})
         states, variant = teacher_demo(task_cfg, args.seed)
         if args.model_dir and task == "dry_cloth":
-            predictor = DynamicsPredictor.load(args.model_dir, device=args.device)
+            predictors = {str(args.model_dir)[-24:]: DynamicsPredictor.load(args.model_dir, device=args.device)}
         else:
-            predictor = default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device))
+            predictors = {name: default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device),
+                                                  **keys) for name, keys in models(task).items()}
         planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
-        runs, per_candidate = [], {}
-        with make_env(task_cfg, 1, seed=args.seed) as env:
-            for repeat in range(args.repeats):  # each conversion, then a block of the loop: the same minutes
-                model = TimedModel(LearnedModel(predictor))
-                runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed)), model))
-                for h in model.candidates:
-                    block = loop_seconds_per_candidate(predictor, states, h, loop_n // args.repeats, args.seed + repeat)
-                    per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
-        conversion, model = min(runs, key=lambda run: run[0].seconds)
-        executing = conversion.seconds - model.seconds
-        loop_scoring = sum(n * per_candidate[h] for h, n in model.candidates.items())
-        loop = loop_scoring + executing
-        print(f"{task:>10} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} {conversion.seconds:>15.2f} "
-              f"{model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
-              f"{loop_scoring / model.seconds:>16.1f}x")
-        if task == "dry_cloth":
-            headline = conversion.seconds
+        for name, predictor in predictors.items():
+            runs, per_candidate = [], {}
+            with make_env(task_cfg, 1, seed=args.seed) as env:
+                for repeat in range(args.repeats):  # each conversion, then a block of the loop: the same minutes
+                    model = TimedModel(LearnedModel(predictor))
+                    runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed)),
+                                 model))
+                    for h in model.candidates:
+                        block = loop_seconds_per_candidate(predictor, states, h, loop_n // args.repeats,
+                                                           args.seed + repeat)
+                        per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
+            conversion, model = min(runs, key=lambda run: run[0].seconds)
+            executing = conversion.seconds - model.seconds
+            loop_scoring = sum(n * per_candidate[h] for h, n in model.candidates.items())
+            loop = loop_scoring + executing
+            print(f"{task:>10} {name:>24} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
+                  f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
+                  f"{loop_scoring / model.seconds:>16.1f}x")
+            if task == "dry_cloth":
+                headline = conversion.seconds  # the last DryCloth row: its experiment file's model
     print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} candidates per planned horizon timed "
           f"one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
           f"scaled to the demo's candidates, plus the same executing)")

@@ -53,10 +53,10 @@ def simulator_rate(env, actions: int, seed: int) -> tuple[float, np.ndarray]:
     return actions / elapsed, start
 
 
-def default_predictor(task_cfg, start: np.ndarray, device: torch.device) -> DynamicsPredictor:
-    """The stage's default architecture, normalized for this cloth (its RMS radius; a
-    displacement scale of the cloth's size)."""
-    cfg = DynamicsConfig(env=task_cfg)
+def default_predictor(task_cfg, start: np.ndarray, device: torch.device, **model_keys) -> DynamicsPredictor:
+    """The stage's default architecture (or the one ``model_keys`` of `DynamicsConfig` set),
+    normalized for this cloth (its RMS radius; a displacement scale of the cloth's size)."""
+    cfg = DynamicsConfig(env=task_cfg, **model_keys)
     radius = float(np.sqrt(((start - start.mean(axis=0)) ** 2).sum(axis=-1).mean()))
     net = cfg.net_config(len(start), 1, position_scale=radius, displacement_scale=(2 * radius,) * 3)
     return DynamicsPredictor(DynamicsModel(net).to(device), chunk_size=cfg.inference_chunk)
