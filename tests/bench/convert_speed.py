@@ -113,6 +113,22 @@ def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray,
         return (time.perf_counter() - t0) / candidates
 
 
+def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, variant, planner: PlannerConfig,
+                    loop_n: int, repeats: int, seed: int):
+    """The fastest of ``repeats`` batched conversions of the demo, its timed model, and the loop's
+    scoring seconds for the same candidates (a block of the loop timed after each conversion)."""
+    runs, per_candidate = [], {}
+    with make_env(task_cfg, 1, seed=seed) as env:
+        for repeat in range(repeats):  # each conversion, then a block of the loop: the same minutes
+            model = TimedModel(LearnedModel(predictor))
+            runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(seed)), model))
+            for h in model.candidates:
+                block = loop_seconds_per_candidate(predictor, states, h, loop_n // repeats, seed + repeat)
+                per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
+    conversion, model = min(runs, key=lambda run: run[0].seconds)
+    return conversion, model, sum(n * per_candidate[h] for h, n in model.candidates.items())
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer loop candidates")
@@ -144,20 +160,9 @@ def main() -> None:
         planner = PlannerConfig(verify_candidates=0)  # the optimizer's time: verifying adds simulator steps
         budget, iterations = planner.budget_for(task)
         for name, predictor in predictors.items():
-            runs, per_candidate = [], {}
-            with make_env(task_cfg, 1, seed=args.seed) as env:
-                for repeat in range(args.repeats):  # each conversion, then a block of the loop: the same minutes
-                    model = TimedModel(LearnedModel(predictor))
-                    runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(args.seed)),
-                                 model))
-                    for h in model.candidates:
-                        block = loop_seconds_per_candidate(predictor, states, h, loop_n // args.repeats,
-                                                           args.seed + repeat)
-                        per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
-            conversion, model = min(runs, key=lambda run: run[0].seconds)
-            executing = conversion.seconds - model.seconds
-            loop_scoring = sum(n * per_candidate[h] for h, n in model.candidates.items())
-            loop = loop_scoring + executing
+            conversion, model, loop_scoring = time_conversion(predictor, task_cfg, states, variant, planner, loop_n,
+                                                              args.repeats, args.seed)
+            loop = loop_scoring + conversion.seconds - model.seconds  # the same executing on both sides
             print(f"{task:>10} {name:>24} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
                   f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
                   f"{loop_scoring / model.seconds:>16.1f}x")
