@@ -153,7 +153,7 @@ def main() -> None:
         task_cfg = default_task_config(task, cloth={"resolution": args.resolution}, camera={"render": False})
         states, variant = teacher_demo(task_cfg, args.seed)
         if args.model_dir and task == "dry_cloth":
-            predictors = {str(args.model_dir)[-24:]: DynamicsPredictor.load(args.model_dir, device=args.device)}
+            predictors = {args.model_dir.name: DynamicsPredictor.load(args.model_dir, device=args.device)}
         else:
             predictors = {name: default_predictor(task_cfg, states[0].astype(np.float32), pick_device(args.device),
                                                   **keys) for name, keys in models(task).items()}

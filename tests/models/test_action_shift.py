@@ -30,11 +30,8 @@ def _boxes(cfg):
     """The boxes' env, reset, and a renderer of its camera at the config's size."""
     with make_env(cfg, 1, seed=0) as env:
         env.reset()
-        renderer = CameraRenderer(env.physics, cfg.camera.width, cfg.camera.height)
-        try:
+        with contextlib.closing(CameraRenderer(env.physics, cfg.camera.width, cfg.camera.height)) as renderer:
             yield env, renderer
-        finally:
-            renderer.close()
 
 
 def _render_one_box(env, renderer: CameraRenderer, position: np.ndarray) -> np.ndarray:
