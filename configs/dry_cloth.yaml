@@ -21,5 +21,6 @@ stages:
     env_steps: 3000
     shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5, 10 (README)
     reward_scale: 10      # advantages that rank actions against lambda = 2: no seed collapses (README)
+    actor_polyak: 0.995   # the policy is the actor's running average: 0.806, 0.809, 0.833 vs 0.711, 0.640, 0.782 (README)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

@@ -28,14 +28,16 @@ log = logging.getLogger("mail.embedded")
 def oversubscribed_stages(resolved: list, workers: int, cores: int) -> list[str]:
     """Stages whose pinned `torch_threads`, times the sweep points the local workers can run side
     by side, exceed the cores. A worker's own share of the cores only applies where a stage pins
-    nothing; two dmfd jobs of two threads each on two cores thrash (57 min each, 11 alone)."""
+    nothing; two dmfd jobs of two threads each on two cores thrash (57 min each, 11 alone). One
+    thread is the least a job can pin, so a stage pinning 1 is never named: more jobs than cores
+    is then the --workers asked for."""
     side_by_side = min(workers, len(resolved))
     if side_by_side < 2:
         return []
     names = sorted({name for r in resolved for name in r.experiment.stages})
     pinned = {name: max((getattr(r.experiment.stages.get(name), "torch_threads", None) or 0) for r in resolved)
               for name in names}
-    return [name for name, threads in pinned.items() if threads * side_by_side > cores]
+    return [name for name, threads in pinned.items() if threads > 1 and threads * side_by_side > cores]
 
 
 def run_embedded(

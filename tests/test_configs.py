@@ -34,3 +34,6 @@ def test_a_sweep_whose_stage_pins_more_torch_threads_than_the_cores_share_is_nam
     assert oversubscribed_stages(two_points[:1], workers=2, cores=2) == []  # no sweep
     assert oversubscribed_stages(resolve(config, overrides=["stages.dmfd.torch_threads=1"], sweeps=sweep),
                                  workers=2, cores=2) == []
+    three_single = resolve(config, overrides=["stages.dmfd.torch_threads=1"],
+                           sweeps=["stages.convert.planner.cost.grasp_weight=0,0.01,0.1"])
+    assert oversubscribed_stages(three_single, workers=3, cores=2) == []  # torch_threads=1 is already the advice

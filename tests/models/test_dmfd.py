@@ -234,6 +234,29 @@ def test_an_update_changes_the_critic_the_actor_head_and_the_target(demos):
     assert agent.actor.encoder.convs is agent.critic.encoder.convs
 
 
+def test_an_averaged_actor_is_the_policy_and_moves_by_one_minus_actor_polyak(demos):
+    cfg = small(buffer_size=100, actor_polyak=0.75)
+    agent = Agent(cfg, Dims(12, 6), seed=0, device=torch.device("cpu"))
+    buffer = ReplayBuffer(100, 32, 12, 6)
+    prefill(buffer, demos, cfg, (0, 1, 2))
+    start = {k: v.clone() for k, v in agent.actor.state_dict().items()}
+    assert all(torch.equal(v, start[k]) for k, v in agent.actor_average.state_dict().items())
+    agent.update(buffer)
+    trained = agent.actor.state_dict()
+    moved = [k for k in start if not torch.equal(trained[k], start[k])]
+    assert moved  # the head at least; the tied convs too, through the critic loss
+    for k, v in agent.actor_average.state_dict().items():
+        torch.testing.assert_close(v, 0.75 * start[k] + 0.25 * trained[k])
+    images = np.random.default_rng(0).integers(0, 256, (2, 32, 32, 3), dtype=np.uint8)
+    averaged = ImagePolicy(agent.actor_average, "cpu").act(images)
+    np.testing.assert_allclose(agent.policy().act(images), averaged, atol=1e-6)
+    assert not np.allclose(ImagePolicy(agent.actor, "cpu").act(images), averaged, atol=1e-6)
+    # the average travels with the agent's state (a resumed job keeps it)
+    other = Agent(cfg, Dims(12, 6), seed=1, device=torch.device("cpu"))
+    other.load_state_dict(agent.state_dict())
+    np.testing.assert_allclose(other.policy().act(images), averaged, atol=1e-6)
+
+
 def test_a_spatial_softmax_actor_pools_the_critics_shared_conv_maps_its_own_way(demos):
     cfg = small(buffer_size=100, actor={**SMALL["actor"], "encoder": {"conv_channels": 8, "pooling": "spatial_softmax"}})
     agent = Agent(cfg, Dims(12, 6), seed=0, device=torch.device("cpu"))

@@ -31,6 +31,10 @@ Choices where the paper leaves room, each a config field:
   it (`workers.models.action_shift`), and the critics, which judge actions in the world, get
   the actor's actions moved back. The augmentation then no longer teaches the actor that a
   cloth seen a few pixels away calls for the same pick.
+- `actor_polyak` (off by default): the policy validated and kept is a running average of the
+  actor's weights. The actor itself moves far between validations (on DryCloth a 6-episode
+  validation swung between 0.52 and 0.86 from one 500 updates to the next), so the checkpoint
+  kept is partly luck; the average is what the last few hundred updates agree on.
 """
 
 from __future__ import annotations
@@ -117,6 +121,11 @@ class DMfDConfig(StageConfig):
     actor_lr: float = Field(3e-4, gt=0)
     critic_lr: float = Field(3e-4, gt=0)
     polyak: float = Field(0.995, ge=0, lt=1, description="target critics: theta' <- polyak theta' + (1 - polyak) theta")
+    actor_polyak: float | None = Field(
+        None, ge=0, lt=1, description="the policy validated, kept and deployed is an average of the actor's weights, "
+                                      "theta_bar <- actor_polyak theta_bar + (1 - actor_polyak) theta after each actor "
+                                      "update (exploration stays with the actor being trained); None: the actor itself "
+                                      "(the reference)")
     batch_size: int = Field(256, ge=1)
     buffer_size: int = Field(600_000, ge=1, description="transitions; memory is taken only as it fills")
     # schedule
@@ -416,6 +425,8 @@ class Agent:
             self.actor.encoder.convs = self.critic.encoder.convs  # tied: the critic loss trains them
         own = [p for name, p in self.actor.named_parameters() if not (cfg.share_conv and name.startswith("encoder.convs."))]
         self.actor_opt = torch.optim.Adam(own, lr=cfg.actor_lr)
+        #: the weights' running average, when `actor_polyak` asks for one: its own copy of the convs too
+        self.actor_average = copy.deepcopy(self.actor).requires_grad_(False) if cfg.actor_polyak is not None else None
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr)
         self.action_shift = ActionShift(cfg.env.camera, cfg.env.action_bounds, device) if cfg.shift_actions else None
         self.augment_gen = torch.Generator().manual_seed(seed + 1)
@@ -451,6 +462,8 @@ class Agent:
         losses["loss"].backward()
         self.actor_opt.step()
         self.critic.requires_grad_(True)
+        if self.actor_average is not None:
+            polyak_update(self.actor_average, self.actor, cfg.actor_polyak)
 
         polyak_update(self.target, self.critic, cfg.polyak)
         self.updates += 1
@@ -463,18 +476,26 @@ class Agent:
             dist = self.actor(images_to_tensor(images, self.device))
             return torch.tanh(dist.rsample(self.sample_gen)).cpu().numpy().astype(np.float64)
 
+    @property
+    def policy_actor(self) -> Actor:
+        """The actor whose deterministic action is the policy: the running average, when there is one."""
+        return self.actor if self.actor_average is None else self.actor_average
+
     def policy(self) -> ImagePolicy:
-        """The current actor as the deterministic policy (a copy: training goes on)."""
-        return ImagePolicy(copy.deepcopy(self.actor).cpu(), "cpu")
+        """The current deterministic policy (a copy: training goes on)."""
+        return ImagePolicy(copy.deepcopy(self.policy_actor).cpu(), "cpu")
 
     def state_dict(self) -> dict[str, Any]:
-        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(), "target": self.target.state_dict(),
+        average = {} if self.actor_average is None else {"actor_average": self.actor_average.state_dict()}
+        return {**average, "actor": self.actor.state_dict(), "critic": self.critic.state_dict(), "target": self.target.state_dict(),
                 "actor_opt": self.actor_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
                 "augment_gen": self.augment_gen.get_state(), "sample_gen": self.sample_gen.get_state(),
                 "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "updates": self.updates}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor.load_state_dict(state["actor"])
+        if self.actor_average is not None:
+            self.actor_average.load_state_dict(state["actor_average"])
         self.critic.load_state_dict(state["critic"])
         self.target.load_state_dict(state["target"])
         self.actor_opt.load_state_dict(state["actor_opt"])
@@ -654,7 +675,7 @@ class Learner:
         self.curve.append({"env_steps": self.env_steps, "normalized_performance": mean})
         if mean > self.best["normalized_performance"]:
             self.best = {"normalized_performance": mean, "env_steps": self.env_steps}
-            self.best_actor = {k: v.detach().cpu().clone() for k, v in self.agent.actor.state_dict().items()}
+            self.best_actor = {k: v.detach().cpu().clone() for k, v in self.agent.policy_actor.state_dict().items()}
         return mean
 
     def evaluate(self, venv: VectorEnv, policy: ImagePolicy, busy: list[_Running] | None = None,
