@@ -2,7 +2,9 @@
 
 Workers pull: a lease query that finds no job is parked (long poll) until a job appears or
 `lease_park_s` passes, so dispatch is immediate without busy polling. Liveliness tokens say which
-workers exist; a token that disappears hands its jobs back to the queue.
+workers exist; a token that disappears hands its jobs back to the queue. A worker's first lease
+query can overtake its token on the bus, so a query from a worker without one is parked too,
+and only told that its token is missing when none has come by the time the park ends.
 """
 
 from __future__ import annotations
@@ -204,10 +206,11 @@ class Orchestrator:
             return
         with self._cv:
             alive = req.worker_id in self._alive
-        reply = self.scheduler.lease(req, alive=alive)
-        if reply.job is not None or not alive or reply.reason != "no job":
-            _reply(query, reply)
-            return
+        if alive:
+            reply = self.scheduler.lease(req, alive=True)
+            if reply.job is not None or reply.reason != "no job":
+                _reply(query, reply)
+                return
         with self._cv:
             self._parked.append(_Parked(query, req, time.monotonic() + self.settings.lease_park_s))
             self._cv.notify_all()
@@ -226,13 +229,16 @@ class Orchestrator:
                 waiting = [p for p in self._parked if p.deadline > now]
                 self._parked = waiting
                 alive = set(self._alive)
-            for p in expired:
-                _reply(p.query, LeaseReply(reason="no job"))
+            for p in expired:  # a worker still without a token gets the scheduler's answer to that
+                tokened = p.request.worker_id in alive
+                _reply(p.query, LeaseReply(reason="no job") if tokened else self.scheduler.lease(p.request, alive=False))
             served = []
             if waiting and self.scheduler.has_pending():
                 for p in waiting:
+                    if p.request.worker_id not in alive:
+                        continue  # its token may still be on its way: it waits for it until its deadline
                     try:
-                        reply = self.scheduler.lease(p.request, alive=p.request.worker_id in alive)
+                        reply = self.scheduler.lease(p.request, alive=True)
                     except Exception:
                         log.exception("lease for a parked request failed")
                         reply = LeaseReply(reason="orchestrator error")

@@ -7,13 +7,16 @@ import json
 import os
 import signal
 import textwrap
+import time
 
 import pytest
 import zenoh
 
-from orchestrator.bus.messages import Ack, LeaseReply, LogLine, Progress, SubmitReply, WorkerInfo
+from orchestrator.bus.keys import Keys
+from orchestrator.bus.messages import Ack, LeaseReply, LeaseRequest, LogLine, Progress, SubmitReply, WorkerInfo
 from orchestrator.bus.session import open_session
 from orchestrator.client import Client
+from workers.stages import registry
 
 from tests.service.harness import Bus, db_rows, orchestrator_settings, spawn_orchestrator, stop_process, wait_for
 
@@ -190,6 +193,21 @@ def test_malformed_messages_are_rejected_and_the_service_keeps_working(tmp_path,
     bus.worker()
     run_id = bus.client.submit(two_stage(tmp_path)).run_ids[0]
     assert bus.client.wait([run_id], timeout_s=30)[run_id].status == "succeeded"
+
+
+def test_a_lease_query_that_overtakes_its_workers_token_waits_for_it_and_gets_the_job(tmp_path, orchestrator, bus):
+    run_id = bus.client.submit(two_stage(tmp_path)).run_ids[0]
+    wait_for(lambda: db_rows(bus.artifacts, "SELECT 1 FROM jobs WHERE status='pending'"), what="a pending job")
+    request = LeaseRequest(worker_id="late", slot=0, kinds=["svctest_count"],
+                           code_versions={"svctest_count": registry.code_version("svctest_count")})
+    replies = bus.session.get("mail/orch/lease", payload=request.encode(), timeout=5)  # asked before the token exists
+    time.sleep(0.3)  # the query is parked by now (lease_park_s is 1 s here)
+    token = bus.session.liveliness().declare_token(Keys("mail").worker("late"))
+    try:
+        lease = LeaseReply.decode(next(iter(replies)).ok.payload.to_bytes())
+        assert lease.job is not None and lease.job.kind == "svctest_count" and lease.job.run_id == run_id
+    finally:
+        token.undeclare()
 
 
 def test_orchestrator_killed_and_restarted_resumes_without_recomputing(tmp_path, endpoint):
