@@ -264,9 +264,8 @@ class Scheduler:
 
     # -- leasing -------------------------------------------------------------------------------
 
-    def lease(self, req: LeaseRequest, alive: bool) -> LeaseReply:
-        if not alive:
-            return LeaseReply(reason=f"worker {req.worker_id} has no liveliness token on this bus")
+    def lease(self, req: LeaseRequest) -> LeaseReply:
+        """A job for a worker the bus knows (the service checks its liveliness token first)."""
         with self.db.transaction() as c:
             for orphan in self.db.query("SELECT * FROM jobs WHERE status='leased' AND worker_id=? AND slot=?",
                                         (req.worker_id, req.slot)):

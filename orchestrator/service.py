@@ -207,7 +207,7 @@ class Orchestrator:
         with self._cv:
             alive = req.worker_id in self._alive
         if alive:
-            reply = self.scheduler.lease(req, alive=True)
+            reply = self.scheduler.lease(req)
             if reply.job is not None or reply.reason != "no job":
                 _reply(query, reply)
                 return
@@ -229,16 +229,17 @@ class Orchestrator:
                 waiting = [p for p in self._parked if p.deadline > now]
                 self._parked = waiting
                 alive = set(self._alive)
-            for p in expired:  # a worker still without a token gets the scheduler's answer to that
-                tokened = p.request.worker_id in alive
-                _reply(p.query, LeaseReply(reason="no job") if tokened else self.scheduler.lease(p.request, alive=False))
+            for p in expired:
+                wid = p.request.worker_id
+                reason = "no job" if wid in alive else f"worker {wid} has no liveliness token on this bus"
+                _reply(p.query, LeaseReply(reason=reason))
             served = []
             if waiting and self.scheduler.has_pending():
                 for p in waiting:
                     if p.request.worker_id not in alive:
                         continue  # its token may still be on its way: it waits for it until its deadline
                     try:
-                        reply = self.scheduler.lease(p.request, alive=True)
+                        reply = self.scheduler.lease(p.request)
                     except Exception:
                         log.exception("lease for a parked request failed")
                         reply = LeaseReply(reason="orchestrator error")

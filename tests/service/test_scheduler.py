@@ -46,7 +46,7 @@ PIPELINE = """
 
 def lease(sched, worker="w1", slot=0, kinds=KINDS, versions=None):
     versions = versions if versions is not None else {k: registry.code_version(k) for k in kinds}
-    return sched.lease(LeaseRequest(worker_id=worker, slot=slot, kinds=kinds, code_versions=versions), alive=True)
+    return sched.lease(LeaseRequest(worker_id=worker, slot=slot, kinds=kinds, code_versions=versions))
 
 
 def finish(sched, job, worker="w1", status="succeeded", metrics=None, error=""):

@@ -200,9 +200,10 @@ def test_a_lease_query_that_overtakes_its_workers_token_waits_for_it_and_gets_th
     wait_for(lambda: db_rows(bus.artifacts, "SELECT 1 FROM jobs WHERE status='pending'"), what="a pending job")
     request = LeaseRequest(worker_id="late", slot=0, kinds=["svctest_count"],
                            code_versions={"svctest_count": registry.code_version("svctest_count")})
-    replies = bus.session.get("mail/orch/lease", payload=request.encode(), timeout=5)  # asked before the token exists
+    keys = Keys("mail")
+    replies = bus.session.get(keys.lease, payload=request.encode(), timeout=5)  # asked before the token exists
     time.sleep(0.3)  # the query is parked by now (lease_park_s is 1 s here)
-    token = bus.session.liveliness().declare_token(Keys("mail").worker("late"))
+    token = bus.session.liveliness().declare_token(keys.worker("late"))
     try:
         lease = LeaseReply.decode(next(iter(replies)).ok.payload.to_bytes())
         assert lease.job is not None and lease.job.kind == "svctest_count" and lease.job.run_id == run_id
