@@ -13,12 +13,12 @@ stages:
   demo1p: {episodes: 20, episodes_per_shard: 10}
   dynamics:
     epochs: 150
-    grasp_input: false   # told the grasp rule, fewer demos converted: all 20 attempts 0.311 vs 0.424 (README)
+    grasp_input: false   # told the grasp rule, fewer demos converted: all 20 attempts 0.311 vs 0.424 (docs/results.md)
   convert:
     demos_per_shard: 5
     planner:
-      iterations: 8          # the paper's 15,000 interactions in 8 CEM iterations, not 2 (README: kept 0.51 vs 0.43)
-      cost: {pick_weight: 1.0}   # else the first step picks in the air, where the model wrongly sees a fold (README)
+      iterations: 8          # the paper's 15,000 interactions in 8 CEM iterations, not 2 (docs/results.md: kept 0.51 vs 0.43)
+      cost: {pick_weight: 1.0}   # else the first step picks in the air, where the model wrongly sees a fold (docs/results.md)
       verify_candidates: 32  # 20 demos: 0.623 with 32, 0.574 with the default 8
   dmfd: {env_steps: 3000}
   evaluate:

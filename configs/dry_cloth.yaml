@@ -16,11 +16,11 @@ stages:
   convert:
     demos_per_shard: 5
     planner:
-      warm_start: teacher  # search around the teacher's edge: the policy 0.680 vs 0.125 from scratch (README)
+      warm_start: teacher  # search around the teacher's edge: the policy 0.680 vs 0.125 from scratch (docs/results.md)
   dmfd:
     env_steps: 3000
-    shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5, 10 (README)
-    reward_scale: 10      # advantages that rank actions against lambda = 2: no seed collapses (README)
-    actor_polyak: 0.995   # the policy is the actor's running average: 0.806, 0.809, 0.833 vs 0.711, 0.640, 0.782 (README)
+    shift_actions: true   # labels move with the augmented image: far variants fail 1, 0, 3 of 16 vs 9, 5, 10 (docs/results.md)
+    reward_scale: 10      # advantages that rank actions against lambda = 2: no seed collapses (docs/results.md)
+    actor_polyak: 0.995   # the policy is the actor's running average: 0.806, 0.809, 0.833 vs 0.711, 0.640, 0.782 (docs/results.md)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

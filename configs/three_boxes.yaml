@@ -31,10 +31,10 @@ stages:
     pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
     env_steps: 1500
     validate_every: 500
-    demo_batch_fraction: 0.9 # exploration helps once 90% of each batch is demonstrations (see README)
+    demo_batch_fraction: 0.9 # exploration helps once 90% of each batch is demonstrations (see docs/results.md)
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
-    actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see README)
+    actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see docs/results.md)
     torch_threads: 2         # it runs alone here; a sweep running dmfd jobs side by side gives each 1 (ablations/)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

@@ -9,7 +9,7 @@ env:
   horizon: 3
 stages:
   teacher_demos:
-    episodes: 800         # the paper has 100; the image policy gains from more (parked: 400 0.885, 800 0.904; README)
+    episodes: 800         # the paper has 100; the image policy gains from more (parked: 400 0.885, 800 0.904; docs/results.md)
     episodes_per_shard: 100
   random_data:
     pickers: 2
@@ -35,10 +35,10 @@ stages:
     pretrain_updates: 2000   # learn D_student first (the buffer holds only demonstrations)
     env_steps: 1500
     validate_every: 500
-    demo_batch_fraction: 0.9 # exploration helps once 90% of each batch is demonstrations (see README)
+    demo_batch_fraction: 0.9 # exploration helps once 90% of each batch is demonstrations (see docs/results.md)
     validation_episodes: 20  # picks the checkpoint: 6 easy variants overrate it
     share_conv: false
-    actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see README)
+    actor: {components: 4}   # which box next is often a near tie: one Gaussian averages the two (see docs/results.md)
     torch_threads: 2         # it runs alone: every other stage before it has finished
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}

@@ -4,8 +4,8 @@
 extends: ../dry_cloth.yaml
 name: ablation_dynamics
 stages:
-  dynamics: {grasp_input: false}   # the paper's models learn the grasp rule; the README's table too
+  dynamics: {grasp_input: false}   # the paper's models learn the grasp rule; the table in docs/results.md too
   convert:
-    planner: {warm_start: none}   # the search from scratch, as the paper's (and the README's table)
+    planner: {warm_start: none}   # the search from scratch, as the paper's (and the table in docs/results.md)
 sweep:
   stages.dynamics.architecture: [cnn_lstm, cnn, lstm]

@@ -2,7 +2,7 @@
 # CEM 0.502): the same demos and dynamics (dry_cloth.yaml's LSTM, told the grasp rule), four
 # optimizers at the same budget. Run the conversions only:
 # `mail-lfd run configs/ablations/optimizer.yaml --only convert`. DryCloth's budget is one
-# iteration, so they differ little; ClothFold's 8 iterations separate them (README).
+# iteration, so they differ little; ClothFold's 8 iterations separate them (docs/results.md).
 extends: ../dry_cloth.yaml
 name: ablation_optimizer
 stages:

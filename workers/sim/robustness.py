@@ -3,7 +3,7 @@ episode is re-simulated from its variant with every pick and place point moved t
 random horizontal direction. A policy that imitates the dataset reproduces its actions only to
 within some error; where a 1 mm move already costs the dataset part of its score, that part came
 from the exact action (a planner that checked its candidates in the true simulator found it),
-and no policy can learn it from images (the DMfD section of the README sets the two side by side).
+and no policy can learn it from images (docs/results.md sets the two side by side).
 
     .venv/bin/python -m workers.sim.robustness ARTIFACTS/stages/convert-*/episodes.mcap --mm 0 1 3 10
 

@@ -1,7 +1,7 @@
 """How rough a task's transition map is: move a random action's place point by a millimetre and
 measure how far the simulated outcome moves. A forward model learns this map from a finite set of
 random transitions; where a 1 mm change of the action moves the cloth by centimetres, its held-out
-error cannot come near zero (the dynamics section of the README sets the two side by side).
+error cannot come near zero (docs/dynamics.md sets the two side by side).
 
     .venv/bin/python -m workers.sim.sensitivity --tasks cloth_fold dry_cloth three_boxes --transitions 40
 """
