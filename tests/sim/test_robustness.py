@@ -21,6 +21,22 @@ def test_every_point_moves_the_distance_horizontally(make_small_env):
     assert len({tuple(d) for d in np.round(after - before, 9)}) == 4  # each point its own direction
 
 
+@pytest.mark.parametrize("points", ["pick", "place"])
+def test_only_the_chosen_points_move(make_small_env, points):
+    env = make_small_env("three_boxes", num_pickers=2)
+    action = np.zeros(12)
+    out = moved(env, action, 0.02, np.random.default_rng(0), points)
+    (picks, places), (new_picks, new_places) = (env.action_space.decode(a) for a in (action, out))
+    still, shifted = ((places, new_places), (picks, new_picks)) if points == "pick" else ((picks, new_picks), (places, new_places))
+    np.testing.assert_allclose(still[1], still[0], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm((shifted[1] - shifted[0])[:, :2], axis=1), 0.02, rtol=1e-9)
+
+
+def test_an_unknown_choice_of_points_is_refused(make_small_env):
+    with pytest.raises(ValueError, match="points must be one of"):
+        moved(make_small_env("three_boxes", num_pickers=1), np.zeros(6), 0.01, np.random.default_rng(0), "picks")
+
+
 def logged_demo1p(out, env, episodes: int) -> list:
     """Scripted one-picker episodes, logged by the demo1p stage and read back."""
     cfg = EpisodesConfig(env=env, episodes=episodes)

@@ -7,6 +7,9 @@ and no policy can learn it from images (docs/results.md sets the two side by sid
 
     .venv/bin/python -m workers.sim.robustness ARTIFACTS/stages/convert-*/episodes.mcap --mm 0 1 3 10
 
+``--points pick`` or ``--points place`` moves only those: a pick moved a millimetre or two still
+grasps the same particle, so on the cloth the loss comes from the places (docs/results.md).
+
 The simulator is rebuilt from what an episode says (the task's default settings, the cloth's
 resolution from its particle count, the episode's pickers and horizon), and the logged
 performance is printed above the re-simulated rows. The simulator executes actions at the log's
@@ -31,23 +34,33 @@ from workers.sim.variants import TaskVariant
 from workers.trajlog import Episode, TrajectoryReader
 
 
-def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random.Generator) -> np.ndarray:
-    """``action`` with each of its pick and place points moved ``distance`` m horizontally, each
-    in its own random direction (the heights stay)."""
-    points = np.concatenate(env.action_space.decode(action))  # (2k, 3)
-    angles = rng.uniform(0.0, 2.0 * math.pi, len(points))
-    points[:, 0] += distance * np.cos(angles)
-    points[:, 1] += distance * np.sin(angles)
+#: Which of an action's points ``moved`` moves.
+POINTS = ("both", "pick", "place")
+
+
+def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random.Generator,
+          points: str = "both") -> np.ndarray:
+    """``action`` with each of its pick and place points (or only its picks, or only its places)
+    moved ``distance`` m horizontally, each in its own random direction (the heights stay)."""
+    if points not in POINTS:
+        raise ValueError(f"points must be one of {POINTS}, not {points!r}")
     k = env.num_pickers
-    return env.action_space.encode(points[:k], points[k:])
+    xyz = np.concatenate(env.action_space.decode(action))  # (2k, 3): picks, then places
+    angles = rng.uniform(0.0, 2.0 * math.pi, len(xyz))
+    is_pick = np.arange(2 * k) < k
+    chosen = {"both": np.ones(2 * k, dtype=bool), "pick": is_pick, "place": ~is_pick}[points]
+    xyz[chosen, 0] += distance * np.cos(angles[chosen])
+    xyz[chosen, 1] += distance * np.sin(angles[chosen])
+    return env.action_space.encode(xyz[:k], xyz[k:])
 
 
-def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.random.Generator) -> np.ndarray:
+def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.random.Generator,
+             points: str = "both") -> np.ndarray:
     """The normalized performance after each step (H,) of ``episode``'s actions, moved."""
     env.reset(TaskVariant.model_validate(episode.variant))
     out = []
     for action in np.asarray(episode.actions):
-        env.step(moved(env, action, distance, rng) if distance else action)
+        env.step(moved(env, action, distance, rng, points) if distance else action)
         out.append(env.normalized_performance())
     return np.asarray(out)
 
@@ -73,9 +86,9 @@ def env_for(task: str, pickers: int, horizon: int, resolution: int | None, seed:
 
 
 def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: int,
-               seed: int = 0) -> dict[float, np.ndarray]:
-    """Per distance (m) the normalized performance after each step, (episodes x draws, H); the
-    distance 0 replays each episode once."""
+               seed: int = 0, points: str = "both") -> dict[float, np.ndarray]:
+    """Per distance (m) the normalized performance after each step, (episodes x draws, H), with
+    ``points`` (see ``moved``) moved; the distance 0 replays each episode once."""
     episodes, distances = list(episodes), sorted(set(distances))
     if not episodes:
         raise ValueError("no episodes to replay")
@@ -90,7 +103,7 @@ def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: i
                     env.close()
                 current, env = this, env_for(*this, seed=episode.seed)
             for d in distances:
-                out[d] += [replayed(env, episode, d, rng) for _ in range(draws if d else 1)]
+                out[d] += [replayed(env, episode, d, rng, points) for _ in range(draws if d else 1)]
     finally:
         if env is not None:
             env.close()
@@ -108,6 +121,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--mm", type=float, nargs="+", default=[0.0, 1.0, 3.0, 10.0], help="distances the points move")
     ap.add_argument("--draws", type=int, default=4, help="random moves per episode and distance")
     ap.add_argument("--limit", type=int, help="only the first this many episodes")
+    ap.add_argument("--points", choices=POINTS, default="both",
+                    help="move every point, or only the picks, or only the places")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if not args.episodes.is_file():
@@ -115,11 +130,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         with TrajectoryReader(args.episodes) as reader:
             episodes = list(itertools.islice(reader.episodes(include_incomplete=False), args.limit))
-        result = robustness(episodes, [mm / 1000 for mm in args.mm], args.draws, args.seed)
+        result = robustness(episodes, [mm / 1000 for mm in args.mm], args.draws, args.seed, args.points)
     except ValueError as e:
         ap.error(f"{args.episodes}: {e}")
     horizon = next(iter(result.values())).shape[1]
-    print(f"| points moved | p-hat after steps {' / '.join(str(t + 1) for t in range(horizon))} | final: mean ± std | n |"
+    print(f"| {args.points} moved | p-hat after steps {' / '.join(str(t + 1) for t in range(horizon))} | final: mean ± std | n |"
           f"  ({len(episodes)} episodes of {args.episodes})")
     print("| --- | --- | --- | --- |")
     print(_row("logged", np.stack([np.asarray(ep.normalized_performance, dtype=float) for ep in episodes])))
