@@ -25,6 +25,7 @@ import itertools
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -35,11 +36,12 @@ from workers.trajlog import Episode, TrajectoryReader
 
 
 #: Which of an action's points ``moved`` moves.
-POINTS = ("both", "pick", "place")
+Points = Literal["both", "pick", "place"]
+POINTS: tuple[Points, ...] = get_args(Points)
 
 
 def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random.Generator,
-          points: str = "both") -> np.ndarray:
+          points: Points = "both") -> np.ndarray:
     """``action`` with each of its pick and place points (or only its picks, or only its places)
     moved ``distance`` m horizontally, each in its own random direction (the heights stay)."""
     if points not in POINTS:
@@ -55,7 +57,7 @@ def moved(env: PickPlaceEnv, action: np.ndarray, distance: float, rng: np.random
 
 
 def replayed(env: PickPlaceEnv, episode: Episode, distance: float, rng: np.random.Generator,
-             points: str = "both") -> np.ndarray:
+             points: Points = "both") -> np.ndarray:
     """The normalized performance after each step (H,) of ``episode``'s actions, moved."""
     env.reset(TaskVariant.model_validate(episode.variant))
     out = []
@@ -86,7 +88,7 @@ def env_for(task: str, pickers: int, horizon: int, resolution: int | None, seed:
 
 
 def robustness(episodes: Iterable[Episode], distances: Iterable[float], draws: int,
-               seed: int = 0, points: str = "both") -> dict[float, np.ndarray]:
+               seed: int = 0, points: Points = "both") -> dict[float, np.ndarray]:
     """Per distance (m) the normalized performance after each step, (episodes x draws, H), with
     ``points`` (see ``moved``) moved; the distance 0 replays each episode once."""
     episodes, distances = list(episodes), sorted(set(distances))
