@@ -3,7 +3,17 @@
 import numpy as np
 
 from workers.sim.physics import edge_strain
-from workers.sim.pickers import carry_waypoints, choose_grasps
+from workers.sim.pickers import carry_waypoints, choose_grasps, grasp_basin_centre
+
+
+def test_the_grasp_basin_centre_lies_outward_at_a_border_and_on_an_isolated_or_inner_candidate():
+    line = np.array([[0.02 * i, 0.0, 0.0] for i in range(5)])  # candidates 2 cm apart along x
+    radius = 0.06
+    end, inner = grasp_basin_centre(line, 0, radius), grasp_basin_centre(line, 2, radius)
+    assert end[0] < -0.02 and abs(end[1]) < 1e-9 and end[2] == 0.0  # pushed out past the line's end
+    np.testing.assert_allclose(inner, line[2], atol=1e-9)  # symmetric: its own position
+    np.testing.assert_allclose(grasp_basin_centre(line[:1] + 1.0, 0, radius), line[0] + 1.0, atol=1e-9)
+    assert choose_grasps(line, np.stack([end, inner]), radius) == [0, 2]  # the centre grasps the same one
 
 
 def test_choose_grasps_nearest_within_radius():
@@ -105,6 +115,24 @@ def test_snapped_picks_lie_on_what_they_grasp_and_change_no_outcome(make_small_e
         np.testing.assert_allclose(picks, [objects[0], nowhere], atol=1e-12)
         np.testing.assert_allclose(snapped_places, places, atol=1e-12)
         np.testing.assert_array_equal(*_one_step_outcomes(env, variant, action, snapped))
+
+
+def test_picks_snapped_to_the_grasp_basin_lie_outside_a_cloth_border_and_change_no_outcome(make_small_env):
+    env, variant, particles = _two_pickers_at_the_start(make_small_env, "dry_cloth")
+    centroid = particles.mean(axis=0)
+    corner = int(np.argmax(np.linalg.norm(particles - centroid, axis=1)))
+    inner = int(np.argmin(np.linalg.norm(particles - centroid, axis=1)))
+    picks = particles[[corner, inner]] + np.array([0.005, 0.005, 0.01])
+    places = picks + np.array([0.1, 0.0, 0.1])
+    action = env.action_space.encode(picks, places)
+    basin = env.snap_picks(action, "basin")
+    (out, _), (on, _) = env.action_space.decode(basin), env.action_space.decode(env.snap_picks(action))
+    reach = np.linalg.norm(particles[:, :2] - centroid[:2], axis=1).max()
+    assert np.linalg.norm(out[0, :2] - centroid[:2]) > reach + 0.01  # outside the cloth, beyond its corner
+    np.testing.assert_allclose(out[1], on[1], atol=1e-3)  # an inner particle's basin is centred on it
+    first, second, third = _one_step_outcomes(env, variant, action, basin, env.snap_picks(action))
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(second, third)
 
 
 def test_parked_pickers_are_the_ones_that_grasp_nothing_and_change_no_outcome(make_small_env):

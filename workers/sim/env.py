@@ -26,6 +26,7 @@ from workers.sim.config import ClothFoldConfig, DryClothConfig, ThreeBoxesConfig
 from workers.sim.physics import SimPhysics
 from workers.sim.render import CameraRenderer
 from workers.sim.tasks import TASKS, PickPlaceTask
+from workers.sim.tasks.base import SnapTarget
 from workers.sim.variants import TaskVariant, VariantSampler
 
 AnyTaskConfig = ClothFoldConfig | DryClothConfig | ThreeBoxesConfig
@@ -75,9 +76,10 @@ class PickPlaceEnv(dm_env.Environment):
     def action_spec(self) -> specs.BoundedArray:
         return self.task.action_spec(self.physics)
 
-    def snap_picks(self, action) -> np.ndarray:
-        """``action`` with its picks on what they grasp from the current state (same outcome)."""
-        return self.task.snap_picks(action, self.physics)
+    def snap_picks(self, action, to: SnapTarget = "grasped") -> np.ndarray:
+        """``action`` with its picks on what they grasp from the current state, or in the middle
+        of the picks that grasp it (same outcome; ``PickPlaceTask.snap_picks``)."""
+        return self.task.snap_picks(action, self.physics, to)
 
     def park_idle(self, action) -> np.ndarray:
         """``action`` with its pickers that grasp nothing from the current state at the idle point

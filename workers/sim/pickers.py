@@ -65,6 +65,26 @@ def choose_grasps(candidates: np.ndarray, picks: np.ndarray, radius: float) -> l
     return out
 
 
+#: Points per axis of the square grid over the grasp disc that ``grasp_basin_centre`` averages:
+#: 33 puts one every 4 mm across a 6 cm radius, finer than a 16x16 cloth's 2.7 cm spacing.
+BASIN_SAMPLES = 33
+
+
+def grasp_basin_centre(candidates: np.ndarray, index: int, radius: float) -> np.ndarray:
+    """The middle of the picks that grasp candidate ``index``: the centroid of the points of the
+    horizontal disc of ``radius`` around it (at its height) that lie nearer to it than to any
+    other candidate. Every one of them has the same outcome, and a pick at their middle is as far
+    as it can be from the edge where a pick grasps something else: for an isolated box that is
+    the box, for a particle on a cloth's border it lies outside the cloth. The set is convex (a
+    disc cut by half-planes), so its centroid grasps the same candidate."""
+    u = np.linspace(-radius, radius, BASIN_SAMPLES)
+    dx, dy = (g.ravel() for g in np.meshgrid(u, u))
+    disc = dx * dx + dy * dy <= radius * radius
+    points = candidates[index] + np.stack([dx[disc], dy[disc], np.zeros(int(disc.sum()))], axis=1)
+    nearest = np.linalg.norm(points[:, None, :] - candidates[None, :, :], axis=2).argmin(axis=1)
+    return points[nearest == index].mean(axis=0)
+
+
 def carry_waypoints(
     starts: np.ndarray, places: np.ndarray, lift: float, floor: np.ndarray | float = 0.0, stagger: float = 0.0
 ) -> list[np.ndarray]:

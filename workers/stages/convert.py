@@ -28,6 +28,7 @@ from workers.planning.convert import Conversion, PlannerConfig, convert_demo, pa
 from workers.planning.models import ForwardModel, LearnedModel, SimulatorModel
 from workers.plots import comparison_histogram
 from workers.sim import ThreeBoxesConfig, make_env
+from workers.sim.tasks.base import SnapTarget
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Input, Shard, Stage, StageConfig
 from workers.stages.datagen import EPISODES_FILE, PERF_KEY, log_observation, morphology
@@ -58,6 +59,11 @@ class ConvertConfig(StageConfig):
     snap_picks: bool = Field(True, description="D_student's pick points are moved onto what they grasp (the "
                                                "pickers snap there anyway: the same outcome), so a policy learns "
                                                "where to pick, not the planner's sampling noise around it")
+    snap_to: SnapTarget = Field("grasped", description="where snap_picks moves a pick: onto what it grasps, or "
+                                                       "(basin) to the middle of the picks that grasp the same thing, "
+                                                       "as far as it can be from grasping something else: on a cloth's "
+                                                       "border outside the cloth, so a policy picking a little short "
+                                                       "still grasps the border")
     park_idle_pickers: bool = Field(False, description="D_student's pickers that grasp nothing pick and place at "
                                                        "the task's idle point (the same outcome), so a policy learns "
                                                        "one idle action, not the planner's samples out of reach")
@@ -215,7 +221,7 @@ class _Logs:
         observations, steps = [ts.observation], []
         for action in conversion.actions:
             if self.c.snap_picks:
-                action = env.snap_picks(action)
+                action = env.snap_picks(action, self.c.snap_to)
             if self.c.park_idle_pickers:
                 action = env.park_idle(action)
                 if self.c.planner.sort_pickers:

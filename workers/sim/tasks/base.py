@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import itertools
 from abc import abstractmethod
+from typing import Literal
 
 import numpy as np
 from dm_control.rl import control
@@ -18,8 +19,12 @@ from dm_env import specs
 from workers.sim.action_space import PickPlaceActionSpace
 from workers.sim.metrics import normalized_performance
 from workers.sim.physics import SimPhysics
-from workers.sim.pickers import PickAndPlace, PickPlaceResult
+from workers.sim.pickers import PickAndPlace, PickPlaceResult, grasp_basin_centre
 from workers.sim.variants import TaskVariant, default_variant
+
+
+#: Where ``snap_picks`` moves a pick: onto what it grasps, or to the middle of the picks that grasp it.
+SnapTarget = Literal["grasped", "basin"]
 
 
 class PickPlaceTask(control.Task):
@@ -92,13 +97,19 @@ class PickPlaceTask(control.Task):
         picks, places = self.action_space.decode(action)
         self.last_result = self.pick_and_place(physics, picks, places)
 
-    def snap_picks(self, action, physics: SimPhysics) -> np.ndarray:
+    def snap_picks(self, action, physics: SimPhysics, to: SnapTarget = "grasped") -> np.ndarray:
         """The same action with every pick point moved onto the particle or box it would grasp
-        from the current state. The pickers snap onto what they grasp anyway, so the outcome is
-        the same; a dataset of snapped actions says where to pick without the noise of whichever
-        point in the grasp sphere a planner happened to sample."""
+        from the current state (``to="grasped"``), or to the middle of the picks that grasp it
+        (``"basin"``, see ``grasp_basin_centre``). The pickers snap onto what they grasp anyway, so
+        the outcome is the same; a dataset of snapped actions says where to pick without the noise
+        of whichever point in the grasp sphere a planner happened to sample."""
         picks, places = self.action_space.decode(action)
-        _, starts, _ = self.pick_and_place.grasps(physics, picks)
+        grasped, starts, _ = self.pick_and_place.grasps(physics, picks)
+        if to == "basin":
+            candidates, _ = self.grasp_candidates(physics)
+            for i, g in enumerate(grasped):
+                if g is not None:
+                    starts[i] = grasp_basin_centre(candidates, g, self.cfg.pickers.grasp_radius)
         inside = self.action_space.contains(starts)  # a point the action space cannot say stays as it was
         return self.action_space.encode(np.where(inside[:, None], starts, picks), places)
 
