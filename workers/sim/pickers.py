@@ -76,13 +76,19 @@ def grasp_basin_centre(candidates: np.ndarray, index: int, radius: float) -> np.
     other candidate. Every one of them has the same outcome, and a pick at their middle is as far
     as it can be from the edge where a pick grasps something else: for an isolated box that is
     the box, for a particle on a cloth's border it lies outside the cloth. The set is convex (a
-    disc cut by half-planes), so its centroid grasps the same candidate."""
+    disc cut by half-planes), so its centroid grasps the same candidate.
+
+    Only candidates within 2 ``radius`` of it can be nearer to a point of the disc, so only
+    those are compared (an 80x80 cloth's 6,400 particles would take a 130 MB distance array)."""
+    centre = candidates[index]
+    rivals = candidates[np.linalg.norm(candidates - centre, axis=1) < 2.0 * radius]  # includes the candidate
     u = np.linspace(-radius, radius, BASIN_SAMPLES)
     dx, dy = (g.ravel() for g in np.meshgrid(u, u))
     disc = dx * dx + dy * dy <= radius * radius
-    points = candidates[index] + np.stack([dx[disc], dy[disc], np.zeros(int(disc.sum()))], axis=1)
-    nearest = np.linalg.norm(points[:, None, :] - candidates[None, :, :], axis=2).argmin(axis=1)
-    return points[nearest == index].mean(axis=0)
+    points = centre + np.stack([dx[disc], dy[disc], np.zeros(int(disc.sum()))], axis=1)
+    own = np.linalg.norm(points - centre, axis=1)
+    nearest_rival = np.linalg.norm(points[:, None, :] - rivals[None, :, :], axis=2).min(axis=1)
+    return points[own <= nearest_rival].mean(axis=0)
 
 
 def carry_waypoints(
