@@ -21,6 +21,7 @@ _REASON = unavailable_reason()
 pytestmark = pytest.mark.skipif(_REASON is not None, reason=f"no network namespaces: {_REASON}")
 
 LEASE_MS = 2000  # zenoh link lease of every session here (zenoh's default is 10 s)
+JOB_S = 8.0  # seconds the job whose host is cut off takes
 
 
 @pytest.fixture
@@ -85,8 +86,9 @@ def test_workers_on_other_hosts_run_a_job_and_take_over_a_cut_off_hosts_job(tmp_
         assert rep["stages"]["total"]["metrics"]["total"] == sum(i * i for i in range(4))
         assert {host(w) for (_, _, w, s, _, _) in cmdline.stage_attempts(artifacts, run1, "count") if s == "succeeded"} == {1, 2}
 
-        # 2. one job; cut the link of the host that runs it, mid-job
-        sub = hosts.run_capture(2, cmdline.command("submit", experiment(tmp_path, "second", 1, 1, 3.0, 3), "--connect", endpoint,
+        # 2. one job; cut the link of the host that runs it, mid-job (the job is long so that the
+        # cut lands inside it even when a loaded machine notices it running late)
+        sub = hosts.run_capture(2, cmdline.command("submit", experiment(tmp_path, "second", 1, 1, JOB_S, 3), "--connect", endpoint,
                                                    "--zenoh-config", zconf), logs["submit2"], env=env, timeout=20)
         assert sub.returncode == 0, cmdline.text(logs["submit2"])
         run2 = sub.stdout.split()[0]
@@ -98,9 +100,10 @@ def test_workers_on_other_hosts_run_a_job_and_take_over_a_cut_off_hosts_job(tmp_
         job_id, _, first_worker, _, leased_at, _ = wait_for(running, 15, what="the job of the second run running")
         cut_host = host(first_worker)
         other_host = 3 - cut_host
-        time.sleep(0.5)  # well inside the 3 s job
+        time.sleep(0.5)
         t_cut = time.time()
         hosts.cut(cut_host)
+        assert t_cut - leased_at < JOB_S, f"the cut came {t_cut - leased_at:.1f} s into a {JOB_S} s job: after it ended"
 
         def taken_over():
             rows = [r for r in cmdline.stage_attempts(artifacts, run2, "count") if r[0] == job_id]
@@ -112,7 +115,7 @@ def test_workers_on_other_hosts_run_a_job_and_take_over_a_cut_off_hosts_job(tmp_
         assert lost[2] == first_worker and lost[3] == "lost"
         assert host(again[2]) == other_host
         detected_s, released_s = lost[5] - t_cut, again[4] - t_cut
-        wait_for(lambda: cmdline.run_status(artifacts, run2) in ("succeeded", "failed", "cancelled"), 20, what="the second run ending")
+        wait_for(lambda: cmdline.run_status(artifacts, run2) in ("succeeded", "failed", "cancelled"), 30, what="the second run ending")
         done_s = time.time() - t_cut
         rep = json.loads((artifacts / "runs" / run2 / "report.json").read_text())
         assert rep["status"] == "succeeded", rep
