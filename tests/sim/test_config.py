@@ -2,7 +2,8 @@ import pytest
 from pydantic import ValidationError
 
 from workers.sim import ClothFoldConfig, DryClothConfig, ThreeBoxesConfig, default_task_config, parse_task_config
-from workers.sim.config import TASK_NAMES
+from workers.sim import sensitivity
+from workers.sim.config import TASK_NAMES, json_object, measuring_config, override_error
 
 
 def test_defaults_parse_by_task_name():
@@ -43,3 +44,24 @@ def test_three_boxes_fits_a_panda():
         default_task_config("three_boxes", line_end=0.9)
     with pytest.raises(ValidationError):
         default_task_config("three_boxes", boxes={"size": 0.09})
+
+
+def test_a_measuring_tools_override_merges_with_the_resolution_and_a_bad_one_is_refused_by_name():
+    cfg = measuring_config("cloth_fold", 8, {"cloth": {"mass": 0.2}, "physics": {"cone": "elliptic"}}, horizon=1)
+    assert (cfg.cloth.resolution, cfg.cloth.mass, cfg.physics.cone, cfg.horizon) == (8, 0.2, "elliptic", 1)
+    assert cfg.cloth.friction == ClothFoldConfig().cloth.friction
+    assert measuring_config("three_boxes", 8, {}).boxes == ThreeBoxesConfig().boxes
+    assert override_error(["cloth_fold", "three_boxes"], 16, {"physics": {"cone": "elliptic"}}) is None
+    error = override_error(["three_boxes"], 16, {"cloth": {"mass": 0.2}})
+    assert error.startswith("--override does not fit three_boxes's config") and "cloth" in error
+    assert json_object('{"a": 1}') == {"a": 1}
+    with pytest.raises(ValueError, match="JSON object"):
+        json_object("[1]")
+
+
+def test_the_sensitivity_tool_refuses_a_bad_override_before_simulating(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        sensitivity.main(["--tasks", "cloth_fold", "--override", '{"physics": {"cone": "round"}}'])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--override does not fit cloth_fold's config" in err and "physics.cone" in err

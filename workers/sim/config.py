@@ -10,9 +10,10 @@ Pick one task config by its ``task`` field (``cloth_fold``, ``dry_cloth``, ``thr
 
 from __future__ import annotations
 
+import json
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 Vec3 = tuple[float, float, float]
 RGBA = tuple[float, float, float, float]
@@ -318,3 +319,33 @@ def parse_task_config(data: dict[str, Any]) -> ClothFoldConfig | DryClothConfig 
 def default_task_config(task: str, **overrides: Any) -> ClothFoldConfig | DryClothConfig | ThreeBoxesConfig:
     """The default config of ``task`` with fields overridden (nested dicts merge into the defaults)."""
     return parse_task_config({"task": task, **overrides})
+
+
+def measuring_config(task: str, resolution: int, override: dict[str, Any],
+                     **fixed: Any) -> ClothFoldConfig | DryClothConfig | ThreeBoxesConfig:
+    """The config the measuring tools (`workers.sim.measure`, `workers.sim.sensitivity`) run
+    ``task`` in: its defaults with ``override`` merged in, the cloth at ``resolution`` (ThreeBoxes
+    has none), and ``fixed`` on top."""
+    extra = {**override, **fixed}
+    if task != "three_boxes":
+        extra["cloth"] = {**override.get("cloth", {}), "resolution": resolution}
+    return default_task_config(task, **extra)
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """A command line's JSON object (an argparse ``type``: its ValueError becomes a usage error)."""
+    value = json.loads(text)
+    if not isinstance(value, dict):
+        raise ValueError(f"expected a JSON object, got {type(value).__name__}")
+    return value
+
+
+def override_error(tasks: list[str], resolution: int, override: dict[str, Any]) -> str | None:
+    """Why ``override`` does not make a valid config of every one of ``tasks`` (None: it does),
+    so a measuring tool can refuse it before it simulates anything."""
+    for task in tasks:
+        try:
+            measuring_config(task, resolution, override)
+        except ValidationError as e:
+            return f"--override does not fit {task}'s config: {e}"
+    return None

@@ -7,12 +7,11 @@ actions on each task (mean ± std over a few variants), like the paper's dataset
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import numpy as np
 
-from workers.sim.config import default_task_config
+from workers.sim.config import json_object, measuring_config, override_error
 from workers.sim.env import make_env
 from workers.sim.policies import TEACHER_PICKERS, one_picker_policy, random_action, run_episode, teacher_policy
 from workers.sim.variants import VariantSampler
@@ -22,14 +21,11 @@ TEACHER_HORIZON = 1
 
 
 def measure(task: str, which: str, episodes: int, resolution: int, seed: int, overrides: dict) -> dict:
-    extra = dict(overrides)
-    if task != "three_boxes":
-        extra["cloth"] = {**extra.get("cloth", {}), "resolution": resolution}
     if which == "teacher":
-        cfg = default_task_config(task, horizon=TEACHER_HORIZON, **extra)
+        cfg = measuring_config(task, resolution, overrides, horizon=TEACHER_HORIZON)
         env, policy = make_env(cfg, TEACHER_PICKERS[task]), None
     else:
-        cfg = default_task_config(task, horizon=ONE_PICKER_HORIZON, **extra)
+        cfg = measuring_config(task, resolution, overrides, horizon=ONE_PICKER_HORIZON)
         env = make_env(cfg, 1)
     sampler = VariantSampler(cfg, seed)
     rng = np.random.default_rng(seed)
@@ -52,13 +48,15 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--tasks", nargs="*", default=["cloth_fold", "dry_cloth", "three_boxes"])
     ap.add_argument("--policies", nargs="*", default=["teacher", "demo1p", "random"])
-    ap.add_argument("--override", default="{}", help='JSON merged into every task config, e.g. \'{"pickers": {"speed": 0.5}}\'')
+    ap.add_argument("--override", type=json_object, default={}, help='JSON merged into every task config, e.g. \'{"pickers": {"speed": 0.5}}\'')
     args = ap.parse_args(argv)
+    if error := override_error(args.tasks, args.resolution, args.override):
+        ap.error(error)
     print(f"| task | policy | p̂ mean ± std | min | s / action |  ({args.episodes} variants, seed {args.seed}, cloth {args.resolution}×{args.resolution})")
     print("| --- | --- | --- | --- | --- |")
     for task in args.tasks:
         for which in args.policies:
-            r = measure(task, which, args.episodes, args.resolution, args.seed, json.loads(args.override))
+            r = measure(task, which, args.episodes, args.resolution, args.seed, args.override)
             print(f"| {task} | {which} | {r['mean']:.3f} ± {r['std']:.3f} | {r['min']:.3f} | {r['wall_per_action']:.3f} |", flush=True)
 
 

@@ -4,6 +4,7 @@ random transitions; where a 1 mm change of the action moves the cloth by centime
 error cannot come near zero (docs/dynamics.md sets the two side by side).
 
     .venv/bin/python -m workers.sim.sensitivity --tasks cloth_fold dry_cloth three_boxes --transitions 40
+    .venv/bin/python -m workers.sim.sensitivity --tasks cloth_fold --override '{"physics": {"cone": "elliptic"}}'
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import argparse
 
 import numpy as np
 
-from workers.sim.config import default_task_config
+from workers.sim.config import json_object, measuring_config, override_error
 from workers.sim.env import PickPlaceEnv, make_env
 from workers.sim.policies import random_action
 
@@ -59,13 +60,16 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--shift", type=float, default=1e-3, help="m the place point moves")
     ap.add_argument("--resolution", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--override", type=json_object, default={},
+                    help='JSON merged into every task config, e.g. \'{"physics": {"cone": "elliptic"}}\'')
     args = ap.parse_args(argv)
+    if error := override_error(args.tasks, args.resolution, args.override):
+        ap.error(error)
     print(f"| task | place moved | outcomes apart: mean (median) | motion | share |  ({args.transitions} random "
           f"first actions that grasp something, cloth {args.resolution}x{args.resolution})")
     print("| --- | --- | --- | --- | --- |")
     for task in args.tasks:
-        extra = {} if task == "three_boxes" else {"cloth": {"resolution": args.resolution}}
-        cfg = default_task_config(task, horizon=1, camera={"render": False}, **extra)
+        cfg = measuring_config(task, args.resolution, args.override, horizon=1, camera={"render": False})
         with make_env(cfg, 1, seed=args.seed) as env:
             r = outcome_spread(env, args.transitions, args.shift, args.seed)
         print(f"| {task} | {1e3 * args.shift:.1f} mm | {1e3 * r['spread']:.1f} ({1e3 * r['spread_median']:.1f}) mm | "
