@@ -54,6 +54,7 @@ def test_a_measuring_tools_override_merges_with_the_resolution_and_a_bad_one_is_
     assert override_error(["cloth_fold", "three_boxes"], 16, {"physics": {"cone": "elliptic"}}) is None
     error = override_error(["three_boxes"], 16, {"cloth": {"mass": 0.2}})
     assert error.startswith("--override does not fit three_boxes's config") and "cloth" in error
+    assert "cloth" in override_error(["cloth_fold"], 16, {"cloth": 5})
     assert json_object('{"a": 1}') == {"a": 1}
     with pytest.raises(ValueError, match="JSON object"):
         json_object("[1]")

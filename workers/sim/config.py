@@ -327,8 +327,9 @@ def measuring_config(task: str, resolution: int, override: dict[str, Any],
     ``task`` in: its defaults with ``override`` merged in, the cloth at ``resolution`` (ThreeBoxes
     has none), and ``fixed`` on top."""
     extra = {**override, **fixed}
-    if task != "three_boxes":
-        extra["cloth"] = {**override.get("cloth", {}), "resolution": resolution}
+    cloth = override.get("cloth", {})
+    if task != "three_boxes" and isinstance(cloth, dict):  # anything else is left for the validation to name
+        extra["cloth"] = {**cloth, "resolution": resolution}
     return default_task_config(task, **extra)
 
 
