@@ -234,3 +234,23 @@ def test_rollout_feeds_each_prediction_back(box_episodes):
             positions = positions + delta[:, 0]
             torch.testing.assert_close(out[:, t], positions)
 
+
+
+@pytest.mark.parametrize("architecture", typing.get_args(Architecture))
+def test_where_no_picker_holds_anything_nothing_moves_and_the_rest_predict_as_alone(architecture):
+    """Told the grasp rule, a step whose picks all lie beyond the radius predicts exactly no
+    motion (the simulator runs no physics for it), whatever the untrained residual says; the
+    steps that hold something in the same batch predict what they predict alone."""
+    torch.manual_seed(0)
+    cfg = small_config(architecture=architecture, grasp_radius=0.05)
+    model = DynamicsModel(cfg)
+    particles, actions = random_batch(cfg, batch=6, steps=2)
+    low, high = torch.tensor(cfg.action_low), torch.tensor(cfg.action_high)
+    actions[1::2, 0, :3] = 2 * (particles[1::2, 0, 0] - low) / (high - low) - 1  # on a particle
+    actions[::2, 0, :3] = torch.tensor([1.0, 1.0, 1.0])  # a corner of the bounds: 0.5 m from every particle
+    with torch.no_grad():
+        together = model.rollout(particles[:, 0], actions)
+        alone = torch.cat([model.rollout(particles[i:i + 1, 0], actions[i:i + 1]) for i in range(6)])
+    torch.testing.assert_close(together, alone, atol=1e-6, rtol=1e-5)
+    assert torch.equal(together[::2, 0], particles[::2, 0])
+    assert not torch.equal(together[1::2, 0], particles[1::2, 0])

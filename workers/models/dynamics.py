@@ -78,8 +78,9 @@ class ModelConfig(BaseModel):
     action_high: tuple[float, float, float] = Field(description="task-frame point that a normalized +1 maps to")
     grasp_radius: float | None = Field(
         None, gt=0, description="m: the pickers' grasp radius, when the model is told the grasp rule (a picker holds "
-                                "the nearest particle within it, or nothing); None for a model that must learn it "
-                                "(and for checkpoints written before the field existed)")
+                                "the nearest particle within it, or nothing, and a step where no picker holds "
+                                "anything moves nothing); None for a model that must learn it (and for checkpoints "
+                                "written before the field existed)")
 
     carry_scope: CarryScope = Field(
         "patch", description="which particles the carry head's share of the pick-to-place offset reaches: patch (any: "
@@ -302,24 +303,50 @@ class DynamicsModel(nn.Module):
                 y = self.core(x)
         if self.cfg.head == "dense":
             return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
-        grasp = torch.cat([pick_distance, pick_distance - nearest.values], dim=-1)
-        residual, share = self.head(enc.rel, grasp, torch.cat([y, action], dim=-1))
+        head_inputs = (pick_distance, nearest.values, nearest.indices, holds, torch.cat([y, action], dim=-1), places)
+        if holds is None:
+            return self._head_displacement(enc.rel, *head_inputs), state
+        # The simulator's rule again: where no picker holds anything it runs no physics at all,
+        # so the state stays exactly as it was. Most of a search's candidates for a step without
+        # a teacher step pick in the air (96% of those drawn over a cloth task's action space),
+        # so the per-particle head runs only on the rows that hold something.
+        lead = actions.shape[:-1]
+        rows = holds.amax(dim=-1).flatten().nonzero().squeeze(-1)  # (B * T,) flat indices
+        if len(rows) == holds[..., 0, 0].numel():
+            return self._head_displacement(enc.rel, *head_inputs), state
+        delta = enc.rel.new_zeros(*lead, self.cfg.num_particles, 3)
+        if len(rows):
+            def take(x: torch.Tensor) -> torch.Tensor:
+                return x.expand(*lead, *x.shape[2:]).flatten(0, 1)[rows].unsqueeze(1)
+
+            rel = enc.rel if enc.rel.shape[:2] == (1, 1) else take(enc.rel)
+            delta.view(-1, self.cfg.num_particles, 3)[rows] = self._head_displacement(
+                rel, *(take(x) for x in head_inputs))[:, 0]
+        return delta, state
+
+    def _head_displacement(self, rel: torch.Tensor, pick_distance: torch.Tensor, nearest: torch.Tensor,
+                           nearest_index: torch.Tensor, holds: torch.Tensor | None, context: torch.Tensor,
+                           places: torch.Tensor) -> torch.Tensor:
+        """The per-particle head's displacements (B, T, N, 3) in metres: its residual plus, with
+        ``carry``, each particle's share of the offset from what each picker grasps to its place."""
+        grasp = torch.cat([pick_distance, pick_distance - nearest], dim=-1)
+        residual, share = self.head(rel, grasp, context)
         delta = residual * self.output_scale
         if share is not None:
             if self.cfg.carry_scope == "grasped":
                 # Per picker the one-hot of what it grasps (when it holds anything), then which
                 # particles any picker holds: every picker's offset may reach those (a box two
                 # pickers hold lands by where both carry it), nothing reaches the rest.
-                grasps = torch.zeros_like(pick_distance).scatter_(-2, nearest.indices, 1.0 if holds is None else holds)
+                grasps = torch.zeros_like(pick_distance).scatter_(-2, nearest_index, 1.0 if holds is None else holds)
                 share = share * grasps.amax(dim=-1, keepdim=True).unsqueeze(-1)
             # A picker snaps onto what it grasps, so a carried object moves by the place point
             # minus the grasped particle's position, not minus the pick point.
-            grasped = torch.take_along_dim(enc.rel, nearest.indices.squeeze(-2).unsqueeze(-1), dim=-2)
+            grasped = torch.take_along_dim(rel, nearest_index.squeeze(-2).unsqueeze(-1), dim=-2)
             offset = (places - grasped) * self.cfg.position_scale  # (B, T, k, 3) metres
             if holds is not None:
                 offset = offset * holds.transpose(-1, -2)
             delta = delta + (share * offset.unsqueeze(-3)).sum(dim=-2)
-        return delta, state
+        return delta
 
     def forward(self, particles: torch.Tensor, actions: torch.Tensor, state: State = None) -> tuple[torch.Tensor, State]:
         """Teacher-forced steps: positions (B, T, N, 3) and actions (B, T, 6k) -> displacements
