@@ -9,9 +9,10 @@ demo) at the paper's budget (DryCloth: 32,000 interactions, 1 iteration; ClothFo
 The batched figure is the whole conversion: scoring the population through the learned dynamics
 in batches, and executing each chosen step in the true simulator. The loop is the reference's:
 each candidate rolled out by itself from the start state (encoded anew each time) and scored.
-``--loop-candidates`` of them are timed at each planned horizon and the time per candidate
-scaled to the demo's candidates of that horizon (scoring all of them one by one would take
-minutes); the loop's demo adds the same executing time as the batched one. Two speed-ups: of
+``--loop-candidates`` of the demo's own candidates (drawn at random from those the search
+scored) are timed at each planned horizon and the time per candidate scaled to the demo's
+candidates of that horizon (scoring all of them one by one would take minutes); the loop's
+demo adds the same executing time as the batched one. Two speed-ups: of
 the whole demo, and of the scoring alone. This machine's speed swings by half within an hour,
 so both sides count their fastest of ``--repeats``: the demo is converted that many times, and
 after each conversion a block of the loop's candidates is timed, so each side's fastest comes
@@ -75,33 +76,42 @@ def teacher_demo(task_cfg, seed: int):
 
 
 class TimedModel:
-    """A forward model that adds up the seconds spent scoring candidates, and counts the
-    candidates of each planned horizon (an mpc demo's last plan is shorter)."""
+    """A forward model that adds up the seconds spent scoring candidates, and keeps the candidates
+    of each planned horizon (an mpc demo's last plan is shorter) for the loop to score again."""
 
     def __init__(self, model: LearnedModel):
         self.model, self.num_pickers, self.seconds = model, model.num_pickers, 0.0
-        self.candidates: Counter[int] = Counter()
+        self.scored: dict[int, list[np.ndarray]] = {}
+
+    @property
+    def candidates(self) -> Counter[int]:
+        return Counter({h: sum(len(a) for a in blocks) for h, blocks in self.scored.items()})
 
     def costs(self, start: PlanStart, actions: np.ndarray, objective: Objective) -> np.ndarray:
         t0 = time.perf_counter()
         out = self.model.costs(start, actions, objective)
         self.seconds += time.perf_counter() - t0
-        self.candidates[actions.shape[1]] += len(actions)
+        self.scored.setdefault(actions.shape[1], []).append(np.asarray(actions))
         return out
 
     def predict(self, start: PlanStart, actions: np.ndarray) -> np.ndarray:
         return self.model.predict(start, actions)
 
+    def sample(self, horizon: int, count: int, rng: np.random.Generator) -> np.ndarray:
+        """``count`` of the candidates of this horizon, drawn at random: the loop times what the
+        search actually asked (a model told the grasp rule skips its head where nothing is held,
+        and the search's own candidates hold something more often than uniform ones)."""
+        pool = np.concatenate(self.scored[horizon])
+        return pool[rng.choice(len(pool), size=min(count, len(pool)), replace=False)]
 
-def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, horizon: int, candidates: int,
-                               seed: int) -> float:
-    """The reference's loop: one candidate sequence of ``horizon`` steps per model call, from the
-    start state; seconds per candidate over ``candidates`` of them (after one warm-up call)."""
+
+def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, candidates: np.ndarray) -> float:
+    """The reference's loop: one candidate sequence (H, 6k) per model call, from the start state;
+    seconds per candidate over ``candidates`` (N, H, 6k) (after one warm-up call)."""
     model = predictor.model
     start = torch.as_tensor(states[0], dtype=torch.float32, device=predictor.device)
-    rng = np.random.default_rng(seed)
-    actions = torch.as_tensor(rng.uniform(-1, 1, (candidates, horizon, predictor.action_dim)), dtype=torch.float32,
-                              device=predictor.device)
+    horizon = candidates.shape[1]
+    actions = torch.as_tensor(candidates, dtype=torch.float32, device=predictor.device)
     objective = Objective(np.repeat(states[-1:], horizon, axis=0), step_weights("all", horizon), "l2")
     with torch.inference_mode():
         def score(sequence: torch.Tensor) -> torch.Tensor:
@@ -110,7 +120,7 @@ def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray,
         t0 = time.perf_counter()
         for sequence in actions:
             score(sequence)
-        return (time.perf_counter() - t0) / candidates
+        return (time.perf_counter() - t0) / len(actions)
 
 
 def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, variant, planner: PlannerConfig,
@@ -122,8 +132,9 @@ def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, 
         for repeat in range(repeats):  # each conversion, then a block of the loop: the same minutes
             model = TimedModel(LearnedModel(predictor))
             runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(seed)), model))
-            for h in model.candidates:
-                block = loop_seconds_per_candidate(predictor, states, h, loop_n // repeats, seed + repeat)
+            rng = np.random.default_rng(seed + repeat)
+            for h in model.scored:
+                block = loop_seconds_per_candidate(predictor, states, model.sample(h, loop_n // repeats, rng))
                 per_candidate[h] = min(per_candidate.get(h, float("inf")), block)
     conversion, model = min(runs, key=lambda run: run[0].seconds)
     return conversion, model, sum(n * per_candidate[h] for h, n in model.candidates.items())
@@ -168,8 +179,8 @@ def main() -> None:
                   f"{loop_scoring / model.seconds:>16.1f}x")
             if task == "dry_cloth":
                 headline = conversion.seconds  # the last DryCloth row: its experiment file's model
-    print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} candidates per planned horizon timed "
-          f"one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
+    print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} of the search's candidates per planned "
+          f"horizon timed one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
           f"scaled to the demo's candidates, plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 

@@ -30,7 +30,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from workers.models.dynamics import DynamicsModel  # noqa: E402
-from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, pick_device  # noqa: E402
+from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, particle_picks, pick_device  # noqa: E402
 from workers.sim import default_task_config, make_env  # noqa: E402
 from workers.sim.policies import random_action  # noqa: E402
 from workers.stages.dynamics import DynamicsConfig  # noqa: E402
@@ -64,8 +64,10 @@ def default_predictor(task_cfg, start: np.ndarray, device: torch.device, **model
 
 def model_rate(predictor: DynamicsPredictor, start: np.ndarray, population: int, horizon: int, repeats: int,
                seed: int) -> float:
+    """Transitions/s of a population of random action sequences picking on the start state's
+    particles, as the simulator's random actions do."""
     rng = np.random.default_rng(seed)
-    actions = torch.from_numpy(rng.uniform(-1, 1, (population, horizon, predictor.action_dim)).astype(np.float32))
+    actions = torch.from_numpy(particle_picks(start, population, horizon, predictor.model.cfg, rng))
     actions, start_t = actions.to(predictor.device), torch.from_numpy(start).to(predictor.device)
     return population * horizon / best_rollout_seconds(predictor, start_t, actions, repeats)
 

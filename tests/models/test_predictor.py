@@ -10,7 +10,8 @@ import torch
 
 from tests.models.conftest import random_batch, small_config
 from workers.models.dynamics import DynamicsModel, save_model
-from workers.models.predictor import CPU_BATCH_PARTICLES, CUDA_BATCH_PARTICLES, DynamicsPredictor, auto_chunk_size
+from workers.models.predictor import (CPU_BATCH_PARTICLES, CUDA_BATCH_PARTICLES, DynamicsPredictor, auto_chunk_size,
+                                      particle_picks)
 
 
 @pytest.fixture
@@ -95,3 +96,17 @@ def test_batches_side_by_side_on_threads_give_the_serial_result(predictor, threa
     assert all(name.startswith("dynamics") for name in names)  # they did run on the pool
     np.testing.assert_allclose(predictor.rollout(start, actions), serial, atol=1e-6, rtol=1e-6)
     assert torch.get_num_threads() == main_threads  # the pool's one-thread setting is its threads' own
+
+
+def test_timing_actions_pick_on_the_start_states_particles():
+    """The throughput figures time actions that grasp something, as the simulator's random ones
+    do: every pick of every step lies on a particle of the start state, every place is spread."""
+    cfg = small_config(num_pickers=2, grasp_radius=0.05)
+    particles, _ = random_batch(cfg, batch=1)
+    start = particles[0, 0].numpy()
+    actions = particle_picks(start, 50, 3, cfg, np.random.default_rng(0))
+    assert actions.shape == (50, 3, 12) and actions.dtype == np.float32
+    low, high = np.asarray(cfg.action_low), np.asarray(cfg.action_high)
+    picks = low + (actions[..., :6].reshape(-1, 3) + 1) / 2 * (high - low)
+    assert np.linalg.norm(picks[:, None] - start[None], axis=-1).min(axis=1).max() < 1e-6
+    assert actions[..., 6:].std() > 0.4

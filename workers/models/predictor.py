@@ -20,7 +20,7 @@ from typing import TypeVar
 import numpy as np
 import torch
 
-from workers.models.dynamics import DynamicsModel, load_model
+from workers.models.dynamics import DynamicsModel, ModelConfig, load_model
 
 T = TypeVar("T")
 
@@ -113,6 +113,19 @@ def _single_threaded_pool(workers: int) -> ThreadPoolExecutor:
     """Threads whose torch ops each run on one thread (torch's thread count is per thread), so
     ``workers`` batches run side by side without oversubscribing the cores."""
     return ThreadPoolExecutor(workers, thread_name_prefix="dynamics", initializer=torch.set_num_threads, initargs=(1,))
+
+
+def particle_picks(start: np.ndarray, population: int, horizon: int, cfg: ModelConfig,
+                   rng: np.random.Generator) -> np.ndarray:
+    """Random action sequences (population, horizon, 6k), float32, whose picks lie on particles of
+    ``start`` (N, 3) and whose places are uniform: the simulator's random actions, for timing. A
+    model told the grasp rule skips its head where nothing is held, so uniform picks over the
+    action space (almost all in the air) would time a model that does next to nothing."""
+    actions = rng.uniform(-1, 1, (population, horizon, cfg.action_dim))
+    low, high = np.asarray(cfg.action_low), np.asarray(cfg.action_high)
+    picked = np.asarray(start)[rng.integers(len(start), size=(population, horizon, cfg.num_pickers))]
+    actions[..., :3 * cfg.num_pickers] = (2 * (picked - low) / (high - low) - 1).reshape(population, horizon, -1)
+    return actions.astype(np.float32)
 
 
 def best_rollout_seconds(predictor: DynamicsPredictor, start: torch.Tensor, actions: torch.Tensor, repeats: int) -> float:

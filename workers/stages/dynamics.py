@@ -30,7 +30,7 @@ from workers.context import StageContext
 from workers.models.dynamics import (Architecture, CarryScope, DynamicsModel, Head, Loss, ModelConfig, displacement_loss,
                                      save_model)
 from workers.models.evaluation import errors, fit_patch_radius, rigid_prediction
-from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, pick_device
+from workers.models.predictor import DynamicsPredictor, best_rollout_seconds, particle_picks, pick_device
 from workers.models.transitions import EpisodeArrays, iter_batches, split_episodes, stream_to_records
 from workers.plots import training_curve
 from workers.sim import ThreeBoxesConfig
@@ -323,11 +323,13 @@ def _heldout_errors(model: DynamicsModel, data: EpisodeArrays, idx: np.ndarray, 
 def _throughput(model: DynamicsModel, data: EpisodeArrays, idx: np.ndarray, c: DynamicsConfig,
                 rng: np.random.Generator) -> dict[str, Any]:
     """Transitions per second of one batched prediction of a planning population from a
-    held-out start state (uniform random action sequences; the weights do not change the cost)."""
+    held-out start state (random action sequences picking on its particles; the weights do not
+    change the cost)."""
     predictor = DynamicsPredictor(model, chunk_size=c.inference_chunk)
-    start = torch.from_numpy(data.particles[int(idx[0])][0]).to(predictor.device)
-    actions = torch.from_numpy(rng.uniform(-1, 1, (c.throughput_population, data.horizon, predictor.action_dim))
-                               .astype(np.float32)).to(predictor.device)
+    first = data.particles[int(idx[0])][0]
+    start = torch.from_numpy(first).to(predictor.device)
+    actions = torch.from_numpy(particle_picks(first, c.throughput_population, data.horizon, model.cfg, rng)
+                               ).to(predictor.device)
     best = best_rollout_seconds(predictor, start, actions, c.throughput_repeats)
     return {"population": c.throughput_population, "horizon": data.horizon, "seconds": best,
             "transitions_per_s": c.throughput_population * data.horizon / best, "device": str(predictor.device)}
