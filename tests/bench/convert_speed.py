@@ -19,8 +19,10 @@ after each conversion a block of the loop's candidates is timed, so each side's 
 from the same stretch of the run.
 Each task is converted with two untrained models (the weights do not change the cost): the
 paper's (the dynamics stage's defaults: the 1D-CNN + LSTM) and the one its experiment file
-trains (``configs/<task>.yaml``'s ``stages.dynamics``: DryCloth's has no CNN), when they differ;
-or with a trained one from ``--model-dir`` (a dynamics stage's output, for the DryCloth rows).
+trains (``configs/<task>.yaml``'s ``stages.dynamics``: DryCloth's has no CNN), when they differ,
+and where that model is told the grasp rule, the same with ``still_without_grasp`` ("+ still":
+steps that hold nothing skip the head); or with a trained one from ``--model-dir`` (a dynamics
+stage's output, for the DryCloth rows).
 
 The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched, the experiment file's model).
 """
@@ -64,6 +66,8 @@ def models(task: str) -> dict[str, dict]:
     out = {"paper": {}}
     if keys:
         out[f"configs/{task}.yaml"] = keys
+    if configured.grasp_input and not configured.still_without_grasp:
+        out[f"configs/{task}.yaml + still"] = {**keys, "still_without_grasp": True}
     return out
 
 
@@ -157,7 +161,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
           f"torch threads {torch.get_num_threads()}")
-    print(f"{'task':>10} {'model':>24} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} "
+    print(f"{'task':>10} {'model':>32} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} "
           f"{'of it scoring':>14} {'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17}")
     headline = None
     for task in ("dry_cloth", "cloth_fold"):
@@ -174,11 +178,11 @@ def main() -> None:
             conversion, model, loop_scoring = time_conversion(predictor, task_cfg, states, variant, planner, loop_n,
                                                               args.repeats, args.seed)
             loop = loop_scoring + conversion.seconds - model.seconds  # the same executing on both sides
-            print(f"{task:>10} {name:>24} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
+            print(f"{task:>10} {name:>32} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
                   f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
                   f"{loop_scoring / model.seconds:>16.1f}x")
-            if task == "dry_cloth":
-                headline = conversion.seconds  # the last DryCloth row: its experiment file's model
+            if task == "dry_cloth" and not name.endswith("+ still"):
+                headline = conversion.seconds  # the last such DryCloth row: its experiment file's model
     print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} of the search's candidates per planned "
           f"horizon timed one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
           f"scaled to the demo's candidates, plus the same executing)")

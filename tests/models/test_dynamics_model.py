@@ -238,11 +238,12 @@ def test_rollout_feeds_each_prediction_back(box_episodes):
 
 @pytest.mark.parametrize("architecture", typing.get_args(Architecture))
 def test_where_no_picker_holds_anything_nothing_moves_and_the_rest_predict_as_alone(architecture):
-    """Told the grasp rule, a step whose picks all lie beyond the radius predicts exactly no
-    motion (the simulator runs no physics for it), whatever the untrained residual says; the
-    steps that hold something in the same batch predict what they predict alone."""
+    """Told the grasp rule and ``still_without_grasp``, a step whose picks all lie beyond the
+    radius predicts exactly no motion (the simulator runs no physics for it), whatever the
+    untrained residual says; the steps that hold something in the same batch predict what they
+    predict alone, and what they predict without the option."""
     torch.manual_seed(0)
-    cfg = small_config(architecture=architecture, grasp_radius=0.05)
+    cfg = small_config(architecture=architecture, grasp_radius=0.05, still_without_grasp=True)
     model = DynamicsModel(cfg)
     particles, actions = random_batch(cfg, batch=6, steps=2)
     low, high = torch.tensor(cfg.action_low), torch.tensor(cfg.action_high)
@@ -251,6 +252,11 @@ def test_where_no_picker_holds_anything_nothing_moves_and_the_rest_predict_as_al
     with torch.no_grad():
         together = model.rollout(particles[:, 0], actions)
         alone = torch.cat([model.rollout(particles[i:i + 1, 0], actions[i:i + 1]) for i in range(6)])
+        residual = DynamicsModel(cfg.model_copy(update={"still_without_grasp": False}))
+        residual.load_state_dict(model.state_dict())
+        moved = residual.rollout(particles[:, 0], actions)
     torch.testing.assert_close(together, alone, atol=1e-6, rtol=1e-5)
     assert torch.equal(together[::2, 0], particles[::2, 0])
     assert not torch.equal(together[1::2, 0], particles[1::2, 0])
+    torch.testing.assert_close(moved[1::2, 0], together[1::2, 0], atol=1e-6, rtol=1e-5)  # what holds predicts the same
+    assert not torch.equal(moved[::2, 0], particles[::2, 0])  # without the option the residual still moves them

@@ -86,6 +86,13 @@ def test_the_carry_scope_defaults_by_task_and_yields_to_the_config():
     assert scope("three_boxes", carry_scope="patch") == "patch" and scope("dry_cloth", carry_scope="grasped") == "grasped"
 
 
+def test_stillness_without_a_grasp_reaches_the_model_and_needs_the_grasp_rule():
+    cfg = DynamicsConfig(env=default_task_config("dry_cloth"), still_without_grasp=True)
+    assert cfg.net_config(3, 1, position_scale=0.1, displacement_scale=(0.1, 0.1, 0.1)).still_without_grasp
+    with pytest.raises(ValueError, match="needs grasp_input: true"):
+        DynamicsConfig(env=default_task_config("dry_cloth"), still_without_grasp=True, grasp_input=False)
+
+
 def test_data_of_another_task_or_size_is_refused():
     particles = np.zeros((2, 4, 64, 3), np.float32)
     data = EpisodeArrays(particles, np.zeros((2, 3, 6), np.float32), task="cloth_fold")

@@ -78,9 +78,12 @@ class ModelConfig(BaseModel):
     action_high: tuple[float, float, float] = Field(description="task-frame point that a normalized +1 maps to")
     grasp_radius: float | None = Field(
         None, gt=0, description="m: the pickers' grasp radius, when the model is told the grasp rule (a picker holds "
-                                "the nearest particle within it, or nothing, and a step where no picker holds "
-                                "anything moves nothing); None for a model that must learn it (and for checkpoints "
-                                "written before the field existed)")
+                                "the nearest particle within it, or nothing); None for a model that must learn it "
+                                "(and for checkpoints written before the field existed)")
+    still_without_grasp: bool = Field(
+        False, description="with the grasp rule: a step where no picker holds anything predicts exactly no motion, as "
+                           "the simulator runs no physics for it, and skips the per-particle head (False: the head's "
+                           "residual, as checkpoints written before the field existed)")
 
     carry_scope: CarryScope = Field(
         "patch", description="which particles the carry head's share of the pick-to-place offset reaches: patch (any: "
@@ -304,7 +307,7 @@ class DynamicsModel(nn.Module):
         if self.cfg.head == "dense":
             return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
         head_inputs = (pick_distance, nearest.values, nearest.indices, holds, torch.cat([y, action], dim=-1), places)
-        if holds is None:
+        if holds is None or not self.cfg.still_without_grasp:
             return self._head_displacement(enc.rel, *head_inputs), state
         # The simulator's rule again: where no picker holds anything it runs no physics at all,
         # so the state stays exactly as it was. Most of a search's candidates for a step without

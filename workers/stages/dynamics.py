@@ -23,7 +23,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from workers import peak_memory
 from workers.context import StageContext
@@ -73,6 +73,11 @@ class DynamicsConfig(StageConfig):
     grasp_input: bool = Field(True, description="tell the model the pickers' grasp rule (env.pickers.grasp_radius): "
                                                  "whether each picker holds anything. False: it learns the rule "
                                                  "from the data, as the reference's model does")
+    still_without_grasp: bool = Field(
+        False, description="with grasp_input: a step where no picker holds anything predicts exactly no motion (the "
+                           "simulator's rule) and skips the per-particle head, so a search's candidates in the air "
+                           "cost next to nothing. Off by default: it changes which idle steps a search prefers "
+                           "(docs/dynamics.md)")
     centroid_input: bool = Field(True, description="also feed the centroid's absolute position (where the world is not "
                                                    "translation invariant: the ground, DryCloth's rail)")
     output_scale_margin: float = Field(1.0, gt=0, description="the output scale starts at this times the training data's "
@@ -103,6 +108,13 @@ class DynamicsConfig(StageConfig):
     inference_chunk: int | None = Field(None, ge=1, description="candidates predicted in one batch (default: sized "
                                                               "by particles so the activations stay in cache)")
 
+    @model_validator(mode="after")
+    def _stillness_needs_the_rule(self) -> DynamicsConfig:
+        if self.still_without_grasp and not self.grasp_input:
+            raise ValueError("still_without_grasp: true needs grasp_input: true (the model must be told the grasp rule "
+                             "to know that no picker holds anything)")
+        return self
+
     def net_config(self, num_particles: int, num_pickers: int, position_scale: float,
                      displacement_scale: tuple[float, float, float]) -> ModelConfig:
         """This config's architecture for data of this size and normalization."""
@@ -113,6 +125,7 @@ class DynamicsConfig(StageConfig):
             centroid_input=self.centroid_input, position_scale=position_scale, displacement_scale=displacement_scale,
             action_low=self.env.action_bounds.low, action_high=self.env.action_bounds.high,
             grasp_radius=self.env.pickers.grasp_radius if self.grasp_input else None,
+            still_without_grasp=self.still_without_grasp,
             carry_scope=self.carry_scope or CARRY_SCOPES[self.env.task],
         )
 
