@@ -119,8 +119,8 @@ def particle_picks(start: np.ndarray, population: int, horizon: int, cfg: ModelC
                    rng: np.random.Generator) -> np.ndarray:
     """Random action sequences (population, horizon, 6k), float32, whose picks lie on particles of
     ``start`` (N, 3) and whose places are uniform: the simulator's random actions, for timing. A
-    model told the grasp rule skips its head where nothing is held, so uniform picks over the
-    action space (almost all in the air) would time a model that does next to nothing."""
+    model with ``still_without_grasp`` skips its head where nothing is held, so uniform picks over
+    the action space (almost all in the air) would time a model that does next to nothing."""
     actions = rng.uniform(-1, 1, (population, horizon, cfg.action_dim))
     low, high = np.asarray(cfg.action_low), np.asarray(cfg.action_high)
     picked = np.asarray(start)[rng.integers(len(start), size=(population, horizon, cfg.num_pickers))]
