@@ -103,7 +103,7 @@ class TimedModel:
 
     def sample(self, horizon: int, count: int, rng: np.random.Generator) -> np.ndarray:
         """``count`` of the candidates of this horizon, drawn at random: the loop times what the
-        search actually asked (a model told the grasp rule skips its head where nothing is held,
+        search actually asked (a model with ``still_without_grasp`` skips its head where nothing is held,
         and the search's own candidates hold something more often than uniform ones)."""
         pool = np.concatenate(self.scored[horizon])
         return pool[rng.choice(len(pool), size=min(count, len(pool)), replace=False)]

@@ -307,25 +307,29 @@ class DynamicsModel(nn.Module):
         if self.cfg.head == "dense":
             return self.head(y).reshape(*y.shape[:2], self.cfg.num_particles, 3) * self.output_scale, state
         head_inputs = (pick_distance, nearest.values, nearest.indices, holds, torch.cat([y, action], dim=-1), places)
-        if holds is None or not self.cfg.still_without_grasp:
-            return self._head_displacement(enc.rel, *head_inputs), state
-        # The simulator's rule again: where no picker holds anything it runs no physics at all,
-        # so the state stays exactly as it was. Most of a search's candidates for a step without
-        # a teacher step pick in the air (96% of those drawn over a cloth task's action space),
-        # so the per-particle head runs only on the rows that hold something.
-        lead = actions.shape[:-1]
-        rows = holds.amax(dim=-1).flatten().nonzero().squeeze(-1)  # (B * T,) flat indices
-        if len(rows) == holds[..., 0, 0].numel():
-            return self._head_displacement(enc.rel, *head_inputs), state
-        delta = enc.rel.new_zeros(*lead, self.cfg.num_particles, 3)
+        if holds is not None and self.cfg.still_without_grasp:
+            # The simulator's rule again: where no picker holds anything it runs no physics at
+            # all, so the state stays exactly as it was. Most of a search's candidates for a step
+            # without a teacher step pick in the air (96% of those drawn over a cloth task's
+            # action space), so the per-particle head runs only on the rows that hold something.
+            rows = holds.amax(dim=-1).flatten().nonzero().squeeze(-1)  # (B * T,) flat indices
+            if len(rows) < holds[..., 0, 0].numel():
+                return self._held_rows_displacement(enc.rel, rows, actions.shape[:-1], head_inputs), state
+        return self._head_displacement(enc.rel, *head_inputs), state
+
+    def _held_rows_displacement(self, rel: torch.Tensor, rows: torch.Tensor, lead: torch.Size,
+                                head_inputs: tuple) -> torch.Tensor:
+        """The head's displacements (B, T, N, 3) computed only at the flat (B * T) ``rows``; zero
+        elsewhere."""
+        delta = rel.new_zeros(*lead, self.cfg.num_particles, 3)
         if len(rows):
             def take(x: torch.Tensor) -> torch.Tensor:
                 return x.expand(*lead, *x.shape[2:]).flatten(0, 1)[rows].unsqueeze(1)
 
-            rel = enc.rel if enc.rel.shape[:2] == (1, 1) else take(enc.rel)
+            shared = rel if rel.shape[:2] == (1, 1) else take(rel)
             delta.view(-1, self.cfg.num_particles, 3)[rows] = self._head_displacement(
-                rel, *(take(x) for x in head_inputs))[:, 0]
-        return delta, state
+                shared, *(take(x) for x in head_inputs))[:, 0]
+        return delta
 
     def _head_displacement(self, rel: torch.Tensor, pick_distance: torch.Tensor, nearest: torch.Tensor,
                            nearest_index: torch.Tensor, holds: torch.Tensor | None, context: torch.Tensor,
