@@ -20,7 +20,7 @@ def test_a_one_picker_student_reaches_the_three_box_teachers_goal():
         start = teacher.reset(variant).observation["particles"]
         goal = teacher.step(teacher_policy("three_boxes")(teacher, np.random.default_rng(0))).observation["particles"]
         assert teacher.normalized_performance() > 0.99
-        planner = PlannerConfig(budget=4000, iterations=8, cost={"steps": "final"})
+        planner = PlannerConfig(budget=2000, iterations=8, cost={"steps": "final"})
         conversion = convert_demo(np.stack([start, goal]), variant, student, SimulatorModel(oracle), planner,
                                   np.random.default_rng(0))
         assert conversion.actions.shape == (3, 6) and len(conversion.plan_costs) == 3
