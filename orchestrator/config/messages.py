@@ -97,6 +97,29 @@ def _kind_problem(name: str, tag: Any, raw_block: Any) -> tuple[str, str]:
             f"set stages.{name}.kind to one of: {listing}")
 
 
+def _tag_problem(parts: list[str], kind: str, ctx: dict[str, Any], tp: Any) -> tuple[str, str]:
+    """A section whose tag key (such as env.task) is wrong or missing, reported at that key with
+    the values it takes; pydantic's own message names the tag only in quotes and says the whole
+    section is wrong."""
+    tag_key = str(ctx.get("discriminator", "")).strip("'")
+    key = ".".join([*parts, tag_key])
+    tags = ctx.get("expected_tags") or ", ".join(repr(t) for t in _union_tags(tp, tag_key))
+    if kind == "union_tag_not_found":
+        return key, f"missing required key: one of {tags}"
+    known = [t.strip().strip("'") for t in tags.split(",")]
+    return key, f"expected one of {tags}, got {show(ctx.get('tag'))}{close_names(ctx.get('tag'), known)}"
+
+
+def _union_tags(tp: Any, tag_key: str) -> list[str]:
+    """The tag values of a discriminated union's members (pydantic's not-found error lists none)."""
+    tags = []
+    for option in members(tp)[0] if tp is not None else []:
+        field = option.model_fields.get(tag_key) if isinstance(option, type) and issubclass(option, BaseModel) else None
+        if field is not None and isinstance(field.default, str):
+            tags.append(field.default)
+    return tags
+
+
 def _unknown_key(model: type[Experiment], parts: list[str], data: Any) -> str:
     parent_parts = parts[:-1]
     _, parent = clean_loc_parts(model, parent_parts, data)
@@ -169,6 +192,9 @@ def problems_from(error: ValidationError, model: type[Experiment], data: Any,
             continue
         parts, tp = clean_loc(model, loc, data)
         key = ".".join(parts)
+        if err["type"] in ("union_tag_invalid", "union_tag_not_found"):
+            add(*_tag_problem(parts, err["type"], ctx, tp))
+            continue
         if loc and loc[-1] == "[key]" and len(loc) == 3 and loc[0] == "stages":
             add(key, f"invalid stage name {show(loc[1])}: use lowercase letters, digits and '_', "
                      "starting with a letter")

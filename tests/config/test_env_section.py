@@ -60,3 +60,15 @@ def test_the_shared_env_is_part_of_every_fingerprint(tmp_path):
     a = make_plan(load(tmp_path, BODY))
     b = make_plan(load(tmp_path, BODY, "env.cloth.resolution=12"))
     assert all(a.nodes[n].fingerprint != b.nodes[n].fingerprint for n in a.nodes)
+
+
+@pytest.mark.parametrize("task_line,message", [
+    ("task: clothfold", "expected one of 'cloth_fold', 'dry_cloth', 'three_boxes', got 'clothfold' (did you mean 'cloth_fold'?)"),
+    ("cloth: {resolution: 10}", "missing required key: one of 'cloth_fold', 'dry_cloth', 'three_boxes'"),
+])
+def test_a_wrong_or_missing_task_names_the_task_key_and_the_tasks(tmp_path, task_line, message):
+    with pytest.raises(ConfigError) as e:
+        load(tmp_path, f"name: b\nstages:\n  teacher_demos:\n    env:\n      {task_line}\n")
+    (problem,) = e.value.problems
+    assert problem.key == "stages.teacher_demos.env.task" and problem.message == message
+    assert problem.line == (5 if "task:" in task_line else 4)  # the task's line, or its section's
