@@ -166,6 +166,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _resolve(args):
     from orchestrator.config import resolve
 
+    if os.path.isdir(args.file):
+        raise UsageError(f"{args.file}: a directory, not an experiment file")
     if not os.path.isfile(args.file):
         raise UsageError(f"{args.file}: no such experiment file")
     return resolve(args.file, overrides=args.overrides, sweeps=args.sweep)

@@ -52,6 +52,8 @@ def test_validate_names_file_line_and_key_of_a_mistake(experiment, tmp_path, cap
     assert "bad.yaml:4" in err and "stages.total.scale" in err
     assert main(["validate", str(tmp_path / "missing.yaml")]) == 2
     assert "no such experiment file" in capsys.readouterr().err
+    assert main(["validate", str(tmp_path)]) == 2
+    assert "a directory, not an experiment file" in capsys.readouterr().err
 
 
 def test_the_console_script_reports_errors_without_a_traceback(tmp_path):
