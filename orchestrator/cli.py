@@ -374,7 +374,8 @@ def cmd_replay(args, console: Console) -> int:
             summary = replay.summarize(args.file)
             print(replay.format_topics(summary) if args.topics else replay.format_summary(summary))
     except (ValueError, KeyError, IndexError) as e:
-        raise UsageError(f"{args.file}: {e}") from None
+        message = e.args[0] if isinstance(e, KeyError) and e.args else str(e)  # str() of a KeyError quotes it
+        raise UsageError(message if str(args.file) in message else f"{args.file}: {message}") from None
     return 0
 
 

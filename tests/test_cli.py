@@ -96,7 +96,7 @@ def test_replay_summary_episode_and_video(tmp_path, capsys):
     assert main(["replay", str(path), "--episode", "1"]) == 0
     assert "0.25" in capsys.readouterr().out
     assert main(["replay", str(path), "--episode", "7"]) == 2
-    assert "7" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip() == f"error: {path} has no episode 7 (it has 0-1)"
     video = tmp_path / "out.mp4"
     assert main(["replay", str(path), "--video", str(video)]) == 0
     assert video.stat().st_size > 0

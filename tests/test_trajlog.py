@@ -433,3 +433,9 @@ def test_merge_files_concatenates_shards_into_one_readable_file(tmp_path):
     assert np.all(episodes[1].actions == 1)
     with pytest.raises(ValueError, match="more than one file"):
         merge_files([paths[0], paths[0]], tmp_path / "dup.mcap")
+
+
+def test_episode_indices_are_told_as_runs():
+    assert trajlog._spans([0, 1, 2, 3]) == "0-3"
+    assert trajlog._spans([0, 1, 2, 3, 4, 7, 9, 10, 11, 12]) == "0-4, 7, 9-12"
+    assert trajlog._spans([5]) == "5" and trajlog._spans([]) == "no episodes"

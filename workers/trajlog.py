@@ -172,6 +172,17 @@ _XYZ_FIELDS = [
 ]
 
 
+def _spans(indices: list[int]) -> str:
+    """Sorted episode indices as runs, such as '0-1999' or '0-4, 7, 9-12': a log holds thousands."""
+    runs: list[list[int]] = []
+    for i in indices:
+        if runs and i == runs[-1][1] + 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs) or "no episodes"
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
@@ -902,7 +913,7 @@ class TrajectoryReader:
                 kwargs["ending_at"] = end
             messages = self._seeking.iter_messages(topics=list(self._wanted()), **kwargs)
         elif ranges is not None and index not in ranges:
-            raise KeyError(f"{self.path} has no episode {index} (episodes: {sorted(ranges)})")
+            raise KeyError(f"{self.path} has no episode {index} (it has {_spans(sorted(ranges))})")
         else:
             messages = iter_raw_messages(self.path, on_error=self._flag_truncated)
         for ep in self._assemble(messages, only=index):
