@@ -39,7 +39,7 @@ from orchestrator.bus.messages import (
     WorkerInfo,
     json_safe,
 )
-from orchestrator.bus.session import DEFAULT_ENDPOINT, open_session, undeclare_all
+from orchestrator.bus.session import DEFAULT_ENDPOINT, ConnectStopped, open_session, undeclare_all
 from orchestrator.store.artifacts import ArtifactStore, checkpoint_key
 from workers.context import JobCancelled, MergeContext, StageContext
 from workers.stages import registry
@@ -101,7 +101,9 @@ class Worker:
 
     def start(self) -> Worker:
         s = self.settings
-        self._session = open_session(s.mode, connect=s.connect, config_file=s.zenoh_config, wait_s=s.connect_wait_s)
+        log.info("worker %s connecting to %s (waiting up to %.0f s)", self.worker_id, ", ".join(s.connect), s.connect_wait_s)
+        self._session = open_session(s.mode, connect=s.connect, config_file=s.zenoh_config, wait_s=s.connect_wait_s,
+                                     stop=self.stop_event)
         info = WorkerInfo(worker_id=self.worker_id, host=socket.gethostname(), pid=os.getpid(),
                           version=orchestrator.__version__, kinds=self.kinds, code_versions=self.code_versions,
                           slots=s.slots, started=time.time())
@@ -318,9 +320,11 @@ def worker_main(settings_json: str, prepare: Callable[[], None] | None = None, l
 
         torch.set_num_threads(settings.torch_threads)
     worker = Worker(settings)
-    done = threading.Event()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: done.set())
-    with worker:
-        while not done.wait(0.5):
-            pass
+    for sig in (signal.SIGTERM, signal.SIGINT):  # also ends a wait for the orchestrator at start-up
+        signal.signal(sig, lambda *_: worker.stop_event.set())
+    try:
+        with worker:
+            while not worker.stop_event.wait(0.5):
+                pass
+    except ConnectStopped as e:
+        log.info("worker %s %s", worker.worker_id, e)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 from collections.abc import Sequence
 
@@ -84,11 +85,17 @@ def open_session(
     config_file: str | None = None,
     wait_s: float = 0.0,
     retry_s: float = 0.25,
+    stop: threading.Event | None = None,
 ) -> zenoh.Session:
-    """Open a session; for `wait_s` seconds, keep retrying while no endpoint answers."""
+    """Open a session; for `wait_s` seconds, keep retrying while no endpoint answers. Setting
+    `stop` ends the wait (`ConnectStopped`): a worker told to shut down while its orchestrator is
+    not up yet exits at once instead of after the whole wait."""
     make_config(mode, listen, connect, config_file)  # config mistakes fail now, not after wait_s
     deadline = time.monotonic() + wait_s
+    stop = stop if stop is not None else threading.Event()
     while True:
+        if stop.is_set():
+            raise ConnectStopped(f"stopped while waiting for {', '.join(connect) or 'a zenoh endpoint'}")
         try:
             return zenoh.open(make_config(mode, listen, connect, config_file))
         except zenoh.ZError as e:
@@ -101,7 +108,7 @@ def open_session(
                         "; if the router requires authentication, pass its credentials with --zenoh-config FILE")
                 raise OrchestratorUnreachable(f"cannot reach {', '.join(connect) or 'any zenoh endpoint'} ({mode} mode, "
                                               f"waited {wait_s:.0f} s): {_first_line(e)}{hint}") from None
-            time.sleep(retry_s)
+            stop.wait(retry_s)
 
 
 def undeclare_all(entities: list) -> None:
@@ -119,6 +126,10 @@ def _first_line(e: BaseException) -> str:
     """zenoh's messages end in the Rust source location; keep what a user can act on."""
     text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     return text.split(" at /")[0].strip()
+
+
+class ConnectStopped(RuntimeError):
+    """`open_session`'s wait for an endpoint was stopped before any answered."""
 
 
 class OrchestratorUnreachable(RuntimeError):

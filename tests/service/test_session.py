@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
-from orchestrator.bus.session import free_tcp_endpoint, open_session, undeclare_all
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from orchestrator.bus.session import ConnectStopped, free_tcp_endpoint, open_session, undeclare_all
 
 from tests.service.harness import wait_for
 
@@ -38,3 +46,28 @@ def test_undeclare_all_withdraws_everything_even_past_one_undeclared_already():
     finally:
         watcher.close()
         router.close()
+
+
+def test_a_wait_for_an_endpoint_ends_when_it_is_stopped():
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    started = time.monotonic()
+    with pytest.raises(ConnectStopped, match="stopped while waiting for tcp/127.0.0.1"):
+        open_session("client", connect=[free_tcp_endpoint()], wait_s=120, stop=stop)
+    assert time.monotonic() - started < 60  # the wait was 120 s
+
+
+def test_a_worker_waiting_for_its_orchestrator_exits_on_sigterm(tmp_path):
+    """Before, its handler only set a flag that nothing read until the 300 s wait was over."""
+    proc = subprocess.Popen([sys.executable, "-m", "orchestrator", "worker", "--connect", free_tcp_endpoint(),
+                             "--artifacts", str(tmp_path)], stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stderr:
+            if "connecting to" in line:
+                break
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) == 0
+        assert "stopped while waiting for" in proc.stderr.read()
+    finally:
+        proc.kill()
+        proc.wait()
