@@ -18,6 +18,7 @@ at the credentials) once its wait is over. A config file that zenoh cannot read 
 from __future__ import annotations
 
 import json
+import re
 import socket
 import threading
 import time
@@ -58,7 +59,26 @@ def load_config_file(path: str) -> zenoh.Config:
     try:
         return zenoh.Config.from_file(str(path))
     except zenoh.ZError as e:
-        raise ZenohConfigError(f"zenoh config {path}: {_first_line(e)}") from None
+        raise ZenohConfigError(f"zenoh config {path}{_config_problem(e)}") from None
+
+
+#: How zenoh tells where its config is wrong: serde's message with its location (a key or type
+#: it rejects), or json5's caret diagram (text it cannot parse).
+_SERDE_PROBLEM = re.compile(r'msg: "(?P<msg>.*?)", location: Some\(Location \{ line: (?P<line>\d+), column: (?P<col>\d+)')
+_JSON5_AT = re.compile(r"-->\s*(?P<line>\d+):(?P<col>\d+)")
+_JSON5_PROBLEM = re.compile(r"^\s*= (?P<msg>.*)$", re.MULTILINE)
+
+
+def _config_problem(e: BaseException) -> str:
+    """``:line:col: message`` where zenoh says where, else ``: its first line``."""
+    text = str(e)
+    serde = _SERDE_PROBLEM.search(text)
+    at, problem = _JSON5_AT.search(text), _JSON5_PROBLEM.search(text)
+    if serde:
+        return f":{serde['line']}:{serde['col']}: {serde['msg']}"
+    if at and problem:
+        return f":{at['line']}:{at['col']}: {problem['msg'].split(' at /')[0].strip()}"
+    return f": {_first_line(e)}"
 
 
 def auth_summary(config_file: str | None) -> str:

@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-from orchestrator.bus.session import ConnectStopped, free_tcp_endpoint, open_session, undeclare_all
+from orchestrator.bus.session import (ConnectStopped, ZenohConfigError, free_tcp_endpoint, load_config_file, open_session,
+                                      undeclare_all)
 
 from tests.service.harness import wait_for
 
@@ -71,3 +72,16 @@ def test_a_worker_waiting_for_its_orchestrator_exits_on_sigterm(tmp_path):
     finally:
         proc.kill()
         proc.wait()
+
+
+@pytest.mark.parametrize("text,message", [
+    ("{ nope", ":1:1: expected array, boolean, null, number, object, or string"),
+    ('{ mode: "client", nope: 1 }', ":1:19: unknown field `nope`, expected one of `id`, "),
+    ('{\n  transport: { auth: { usrpwd: { user: 3 } } }\n}', ":2:40: invalid type: integer `3`, expected a string"),
+])
+def test_a_broken_zenoh_config_is_told_by_line_and_column(tmp_path, text, message):
+    path = tmp_path / "zenoh.json5"
+    path.write_text(text)
+    with pytest.raises(ZenohConfigError) as e:
+        load_config_file(str(path))
+    assert str(e.value).startswith(f"zenoh config {path}{message}") and " at /" not in str(e.value)
