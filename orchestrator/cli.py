@@ -143,12 +143,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from orchestrator.config import ConfigError
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError
+    from orchestrator.store.artifacts import ArtifactError
+    from orchestrator.store.state import StateError
 
     setup_logging(args.log_level or ("WARNING" if args.command in ("run", "validate", "schema", "replay", "status", "report") else None))
     console = Console(stderr=True)
     try:
         return COMMANDS[args.command](args, console)
-    except (ConfigError, PlanError, UsageError, ZenohConfigError) as e:
+    except (ConfigError, PlanError, UsageError, ZenohConfigError, ArtifactError, StateError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

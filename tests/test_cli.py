@@ -122,3 +122,21 @@ def test_status_without_orchestrator_or_state_is_a_clear_error(tmp_path, capsys)
 def test_report_of_an_unknown_run_is_a_clear_error(tmp_path, capsys):
     assert main(["report", "nope", "--artifacts", str(tmp_path)]) == 2
     assert "no report for run nope" in capsys.readouterr().err
+
+
+def test_an_artifact_root_or_state_database_that_cannot_be_used_is_a_clear_error(experiment, tmp_path, capsys):
+    not_a_dir = tmp_path / "a_file"
+    not_a_dir.write_text("")
+    assert main(["run", str(experiment), "--artifacts", str(not_a_dir)]) == 2
+    assert capsys.readouterr().err.strip() == f"error: artifact root {not_a_dir}: {not_a_dir} is a file, not a directory"
+    assert main(["serve", "--artifacts", str(tmp_path / "art"), "--state-dir", str(not_a_dir)]) == 2
+    assert capsys.readouterr().err.strip() == f"error: state directory {not_a_dir} is a file, not a directory"
+
+    garbage = bytes(range(256)) * 8
+    db = tmp_path / "broken" / "state" / "orchestrator.sqlite"
+    db.parent.mkdir(parents=True)
+    db.write_bytes(garbage)
+    assert main(["run", str(experiment), "--artifacts", str(tmp_path / "broken")]) == 2
+    err = capsys.readouterr().err
+    assert f"error: state database {db}: file is not a database" in err and "Traceback" not in err
+    assert db.read_bytes() == garbage  # left as it was

@@ -57,6 +57,16 @@ def run_key(run_id: str) -> str:
     return safe_key(f"runs/{run_id}")
 
 
+def _make_root(path: Path, root: str) -> None:
+    """The local root as a directory, or an `ArtifactError` that says why it cannot be one."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise ArtifactError(f"artifact root {root}: {path} is a file, not a directory") from None
+    except OSError as e:
+        raise ArtifactError(f"artifact root {root}: cannot create {path} ({e.strerror})") from None
+
+
 def _is_url(root: str) -> bool:
     return "://" in root and not root.startswith("file://")
 
@@ -71,7 +81,7 @@ class ArtifactStore:
         if self.is_local:
             local = root[len("file://") :] if root.startswith("file://") else root
             self._local = Path(local).expanduser().resolve()
-            self._local.mkdir(parents=True, exist_ok=True)
+            _make_root(self._local, root)
             self._fs = None
         else:
             import fsspec

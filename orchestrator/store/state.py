@@ -104,18 +104,31 @@ CREATE INDEX IF NOT EXISTS events_run ON events(run_id, id);
 """
 
 
+class StateError(RuntimeError):
+    """The state database cannot be opened where it was asked for."""
+
+
 class StateDB:
     """A thin, thread-safe wrapper: one connection, one lock, explicit transactions."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise StateError(f"state directory {self.path.parent} is a file, not a directory") from None
+        except OSError as e:
+            raise StateError(f"cannot create the state directory {self.path.parent} ({e.strerror})") from None
         self.conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
         self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self.conn.execute("PRAGMA foreign_keys=ON")
-        self.conn.executescript(SCHEMA)
+        try:
+            self.conn.execute("PRAGMA journal_mode=WAL")
+            self.conn.execute("PRAGMA synchronous=NORMAL")
+            self.conn.execute("PRAGMA foreign_keys=ON")
+            self.conn.executescript(SCHEMA)
+        except sqlite3.DatabaseError as e:  # not a database, or one this schema cannot extend
+            self.conn.close()
+            raise StateError(f"state database {self.path}: {e}; it is left as it is (move it away to start afresh)") from None
         self.lock = threading.RLock()
         self._depth = 0
         self._after_commit: list[Callable[[], None]] = []
