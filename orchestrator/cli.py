@@ -359,6 +359,8 @@ def cmd_replay(args, console: Console) -> int:
 
     if not os.path.isfile(args.file):
         raise UsageError(f"{args.file}: no such file")
+    if args.publish and not args.speed > 0:  # before connecting to anything
+        raise UsageError(f"--speed must be above 0, got {args.speed}")
     try:
         if args.video:
             frames = replay.export_video(args.file, args.video, episode=args.episode, fps=args.fps)

@@ -155,8 +155,9 @@ def export_video(
     import cv2
 
     path = Path(path)
-    if scale < 1 or fps < 1:
-        raise ValueError(f"scale and fps must be >= 1, got scale={scale}, fps={fps}")
+    for name, value in (("fps", fps), ("scale", scale)):
+        if value < 1:
+            raise ValueError(f"{name} must be at least 1, got {value}")
     summary = summarize(path)
     if IMAGE_TOPIC not in summary["topics"]:
         raise ValueError(
@@ -189,7 +190,8 @@ def export_video(
                 size = (big.shape[1], big.shape[0])
                 writer = cv2.VideoWriter(str(out_mp4), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
                 if not writer.isOpened():
-                    raise RuntimeError(f"opencv could not open {out_mp4} for writing (mp4v)")
+                    raise ValueError(f"cannot write the video {out_mp4}: OpenCV's mp4v writer wants a writable "
+                                     f"path whose name ends in .mp4")
             elif (big.shape[1], big.shape[0]) != size:
                 big = cv2.resize(big, size, interpolation=cv2.INTER_NEAREST)
             writer.write(np.ascontiguousarray(big[..., ::-1]))  # RGB -> BGR

@@ -100,6 +100,13 @@ def test_replay_summary_episode_and_video(tmp_path, capsys):
     video = tmp_path / "out.mp4"
     assert main(["replay", str(path), "--video", str(video)]) == 0
     assert video.stat().st_size > 0
+    capsys.readouterr()
+    assert main(["replay", str(path), "--video", str(tmp_path / "out.txt")]) == 2
+    assert "cannot write the video" in capsys.readouterr().err
+    assert main(["replay", str(path), "--video", str(video), "--fps", "0"]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {path}: fps must be at least 1, got 0"
+    assert main(["replay", str(path), "--publish", "--speed", "0", "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert capsys.readouterr().err.strip() == "error: --speed must be above 0, got 0.0"  # without trying to connect
 
 
 def test_replay_of_a_truncated_file_warns_and_reads_what_is_there(tmp_path, capsys):
