@@ -144,13 +144,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError
     from orchestrator.store.artifacts import ArtifactError
+    from orchestrator.client import OrchestratorRefused
     from orchestrator.store.state import StateError
 
     setup_logging(args.log_level or ("WARNING" if args.command in ("run", "validate", "schema", "replay", "status", "report") else None))
     console = Console(stderr=True)
     try:
         return COMMANDS[args.command](args, console)
-    except (ConfigError, PlanError, UsageError, ZenohConfigError, ArtifactError, StateError) as e:
+    except (ConfigError, PlanError, UsageError, ZenohConfigError, ArtifactError, StateError, OrchestratorRefused) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
@@ -276,8 +277,6 @@ def cmd_status(args, console: Console) -> int:
             statuses = [client.status(args.run)] if args.run else client.runs().runs
         except OrchestratorUnreachable:
             statuses = _local_status(args, console)
-        except RuntimeError as e:
-            raise UsageError(str(e)) from None
         finally:
             session.close()
     if args.json:
@@ -319,12 +318,6 @@ def cmd_cancel(args, console: Console) -> int:
     session, client = _client(args)
     try:
         ack = client.cancel(args.run)
-    except RuntimeError as e:
-        from orchestrator.client import OrchestratorUnreachable
-
-        if isinstance(e, OrchestratorUnreachable):
-            raise
-        raise UsageError(str(e)) from None
     finally:
         session.close()
     (console.print if ack.ok else lambda m: console.print(f"[red]{m}[/red]"))(ack.message)

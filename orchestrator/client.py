@@ -25,7 +25,11 @@ from orchestrator.bus.messages import (
 from orchestrator.bus.session import OrchestratorUnreachable
 from orchestrator.config import collect_sources
 
-__all__ = ["Client", "OrchestratorUnreachable"]
+__all__ = ["Client", "OrchestratorRefused", "OrchestratorUnreachable"]
+
+
+class OrchestratorRefused(RuntimeError):
+    """The orchestrator answered with an error: an unknown run, a submission it rejects."""
 
 
 class Client:
@@ -42,7 +46,7 @@ class Client:
                 message = Ack.decode(rep.err.payload.to_bytes()).message
             except BadMessage:
                 message = "unreadable error reply"
-            raise RuntimeError(message)
+            raise OrchestratorRefused(message)
         raise OrchestratorUnreachable(f"no orchestrator answered on {key} within {self.timeout_s:.0f} s")
 
     def submit(self, path: str, overrides: Sequence[str] = (), sweeps: Sequence[str] = (),

@@ -269,5 +269,9 @@ def test_cli_submit_status_cancel_against_a_served_orchestrator(tmp_path, orches
     assert main(["watch", run_id, "--connect", bus.endpoint]) == 0
     assert "MAIL run summary" in capsys.readouterr().out
     assert main(["cancel", run_id, "--connect", bus.endpoint]) == 1  # already finished
+    capsys.readouterr()
+    for command in ("status", "watch"):  # the orchestrator's refusal, not a traceback
+        assert main([command, "no-such-run", "--connect", bus.endpoint]) == 2
+        assert capsys.readouterr().err.strip() == "error: no run no-such-run"
     assert main(["submit", path, "stages.count.items=zero", "--connect", bus.endpoint]) == 2
     assert "stages.count.items" in capsys.readouterr().err
