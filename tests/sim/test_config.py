@@ -46,6 +46,15 @@ def test_three_boxes_fits_a_panda():
         default_task_config("three_boxes", boxes={"size": 0.09})
 
 
+def test_a_three_boxes_config_without_any_start_layout_is_refused_where_it_is_written():
+    """Before, it validated and every episode's worker failed drawing the first variant."""
+    with pytest.raises(ValidationError, match="no start layout of the three boxes fits"):
+        default_task_config("three_boxes", line_start=0.3, line_end=0.4)
+    with pytest.raises(ValidationError, match="min_start_goal_distance 0.3 m"):
+        default_task_config("three_boxes", min_start_goal_distance=0.3)
+    assert default_task_config("three_boxes", min_box_gap=0.03).min_box_gap == 0.03  # tighter, still possible
+
+
 def test_a_measuring_tools_override_merges_with_the_resolution_and_a_bad_one_is_refused_by_name():
     cfg = measuring_config("cloth_fold", 8, {"cloth": {"mass": 0.2}, "physics": {"cone": "elliptic"}}, horizon=1)
     assert (cfg.cloth.resolution, cfg.cloth.mass, cfg.physics.cone, cfg.horizon) == (8, 0.2, "elliptic", 1)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from typing import Annotated, Any, Literal, Union
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 Vec3 = tuple[float, float, float]
@@ -280,6 +281,19 @@ class ThreeBoxesConfig(_TaskBase):
                 raise ValueError(f"x={x} is outside the Panda's reach [{lo}, {hi}] from its base")
         if not self.line_start < self.line_end:
             raise ValueError("line_start must be below line_end")
+        return self
+
+    @model_validator(mode="after")
+    def _has_a_start_layout(self) -> ThreeBoxesConfig:
+        """Checked here, not when the first episode is drawn: a run would fail in its worker."""
+        from workers.sim.variants import sample_box_starts  # variants imports this module
+
+        if sample_box_starts(self, np.random.default_rng(0)) is None:
+            raise ValueError(
+                f"no start layout of the three boxes fits: on the line from line_start {self.line_start} to line_end "
+                f"{self.line_end} m, boxes of {self.boxes.size} m with min_box_gap {self.min_box_gap} m between them, "
+                f"each at least min_start_goal_distance {self.min_start_goal_distance} m from its goal "
+                f"(goals {list(self.goals)}), movable one at a time onto the goals")
         return self
 
 

@@ -90,17 +90,25 @@ class VariantSampler:
         return [self(i) for i in range(start, start + count)]
 
     def _box_starts(self, rng: np.random.Generator) -> tuple[float, float, float]:
-        cfg = self.cfg
-        assert isinstance(cfg, ThreeBoxesConfig)
-        goals = np.asarray(cfg.goals)
-        spacing = cfg.boxes.size + cfg.min_box_gap
-        for _ in range(_MAX_TRIES):
-            s = rng.uniform(cfg.line_start, cfg.line_end, size=3)
-            if min(abs(s[i] - s[j]) for i in range(3) for j in range(i + 1, 3)) < spacing:
-                continue
-            if np.any(np.abs(s - goals) < cfg.min_start_goal_distance):
-                continue
-            if box_move_order(s, goals, spacing) is None:
-                continue
-            return (float(s[0]), float(s[1]), float(s[2]))
-        raise RuntimeError("no box layout satisfies the ThreeBoxes config's spacing constraints")
+        assert isinstance(self.cfg, ThreeBoxesConfig)
+        starts = sample_box_starts(self.cfg, rng)
+        if starts is None:  # ThreeBoxesConfig refuses a config without any layout; this one has too few
+            raise RuntimeError(f"no box layout satisfies the ThreeBoxes config's spacing constraints in {_MAX_TRIES} tries")
+        return starts
+
+
+def sample_box_starts(cfg: ThreeBoxesConfig, rng: np.random.Generator) -> tuple[float, float, float] | None:
+    """Start x of boxes 0, 1, 2 on the line: apart by a box and the gap, each far enough from
+    its goal, and movable one at a time onto the goals; None if ``_MAX_TRIES`` draws find none."""
+    goals = np.asarray(cfg.goals)
+    spacing = cfg.boxes.size + cfg.min_box_gap
+    for _ in range(_MAX_TRIES):
+        s = rng.uniform(cfg.line_start, cfg.line_end, size=3)
+        if min(abs(s[i] - s[j]) for i in range(3) for j in range(i + 1, 3)) < spacing:
+            continue
+        if np.any(np.abs(s - goals) < cfg.min_start_goal_distance):
+            continue
+        if box_move_order(s, goals, spacing) is None:
+            continue
+        return (float(s[0]), float(s[1]), float(s[2]))
+    return None
