@@ -431,7 +431,12 @@ def write_comparison(store: ArtifactStore, ids: list[str], out: str | Path | Non
     run_ids = expand_ids(store, ids)
     comp = build_comparison(store, run_ids)
     directory = Path(out) if out else Path(store.local_root()) / "reports" / default_name(ids, run_ids)
-    directory.mkdir(parents=True, exist_ok=True)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise CompareError(f"{directory} is a file, not a directory for the comparison") from None
+    except OSError as e:
+        raise CompareError(f"cannot create {directory} for the comparison ({e.strerror})") from None
     plot_comparison(comp, directory)
     (directory / COMPARISON_JSON).write_text(json.dumps(_jsonable(comparison_json(comp)), indent=2, default=str,
                                                         allow_nan=False))

@@ -65,6 +65,8 @@ def test_a_sweep_id_expands_to_its_runs_with_one_row_per_run_and_dataset(sweep, 
     assert main(["report", sweep_id, "--artifacts", str(art), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert (out / "comparison.md").read_text() in printed
+    assert main(["report", sweep_id, "--artifacts", str(art), "--out", str(out / "comparison.md")]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {out / 'comparison.md'} is a file, not a directory for the comparison"
 
     data = json.loads((out / "comparison.json").read_text())
     assert {r["run_id"] for r in data["runs"]} == set(reports)
