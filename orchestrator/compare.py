@@ -25,7 +25,7 @@ from typing import Any
 import yaml
 
 from orchestrator.report import DATASET_KINDS, PAPER, PAPER_BEST_BASELINE, PERF_KEY, ROW_ORDER
-from orchestrator.store.artifacts import ArtifactError, ArtifactStore, run_key
+from orchestrator.store.artifacts import ArtifactError, ArtifactStore, directory_problem, run_key
 
 COMPARISON_MD = "comparison.md"
 COMPARISON_JSON = "comparison.json"
@@ -431,12 +431,9 @@ def write_comparison(store: ArtifactStore, ids: list[str], out: str | Path | Non
     run_ids = expand_ids(store, ids)
     comp = build_comparison(store, run_ids)
     directory = Path(out) if out else Path(store.local_root()) / "reports" / default_name(ids, run_ids)
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise CompareError(f"{directory} is a file, not a directory for the comparison") from None
-    except OSError as e:
-        raise CompareError(f"cannot create {directory} for the comparison ({e.strerror})") from None
+    problem = directory_problem(directory)
+    if problem:
+        raise CompareError(f"the comparison's directory: {problem}")
     plot_comparison(comp, directory)
     (directory / COMPARISON_JSON).write_text(json.dumps(_jsonable(comparison_json(comp)), indent=2, default=str,
                                                         allow_nan=False))

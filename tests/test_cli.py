@@ -137,7 +137,7 @@ def test_an_artifact_root_or_state_database_that_cannot_be_used_is_a_clear_error
     assert main(["run", str(experiment), "--artifacts", str(not_a_dir)]) == 2
     assert capsys.readouterr().err.strip() == f"error: artifact root {not_a_dir}: {not_a_dir} is a file, not a directory"
     assert main(["serve", "--artifacts", str(tmp_path / "art"), "--state-dir", str(not_a_dir)]) == 2
-    assert capsys.readouterr().err.strip() == f"error: state directory {not_a_dir} is a file, not a directory"
+    assert capsys.readouterr().err.strip() == f"error: state directory: {not_a_dir} is a file, not a directory"
 
     garbage = bytes(range(256)) * 8
     db = tmp_path / "broken" / "state" / "orchestrator.sqlite"

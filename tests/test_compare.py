@@ -66,7 +66,7 @@ def test_a_sweep_id_expands_to_its_runs_with_one_row_per_run_and_dataset(sweep, 
     printed = capsys.readouterr().out
     assert (out / "comparison.md").read_text() in printed
     assert main(["report", sweep_id, "--artifacts", str(art), "--out", str(out / "comparison.md")]) == 2
-    assert capsys.readouterr().err.strip() == f"error: {out / 'comparison.md'} is a file, not a directory for the comparison"
+    assert capsys.readouterr().err.strip() == f"error: the comparison's directory: {out / 'comparison.md'} is a file, not a directory"
 
     data = json.loads((out / "comparison.json").read_text())
     assert {r["run_id"] for r in data["runs"]} == set(reports)

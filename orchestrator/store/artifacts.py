@@ -57,14 +57,16 @@ def run_key(run_id: str) -> str:
     return safe_key(f"runs/{run_id}")
 
 
-def _make_root(path: Path, root: str) -> None:
-    """The local root as a directory, or an `ArtifactError` that says why it cannot be one."""
+def directory_problem(path: Path) -> str | None:
+    """Makes ``path`` a directory (parents too); None, or why it cannot be one, for a message
+    that names what the directory was for."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except FileExistsError:
-        raise ArtifactError(f"artifact root {root}: {path} is a file, not a directory") from None
+        return f"{path} is a file, not a directory"
     except OSError as e:
-        raise ArtifactError(f"artifact root {root}: cannot create {path} ({e.strerror})") from None
+        return f"cannot create {path} ({e.strerror})"
+    return None
 
 
 def _is_url(root: str) -> bool:
@@ -81,7 +83,9 @@ class ArtifactStore:
         if self.is_local:
             local = root[len("file://") :] if root.startswith("file://") else root
             self._local = Path(local).expanduser().resolve()
-            _make_root(self._local, root)
+            problem = directory_problem(self._local)
+            if problem:
+                raise ArtifactError(f"artifact root {root}: {problem}")
             self._fs = None
         else:
             import fsspec

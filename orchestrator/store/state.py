@@ -17,6 +17,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from orchestrator.store.artifacts import directory_problem
+
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
     run_id TEXT PRIMARY KEY,
@@ -113,12 +115,9 @@ class StateDB:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        except FileExistsError:
-            raise StateError(f"state directory {self.path.parent} is a file, not a directory") from None
-        except OSError as e:
-            raise StateError(f"cannot create the state directory {self.path.parent} ({e.strerror})") from None
+        problem = directory_problem(self.path.parent)
+        if problem:
+            raise StateError(f"state directory: {problem}")
         self.conn = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30)
         self.conn.row_factory = sqlite3.Row
         try:
