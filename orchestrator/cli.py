@@ -140,11 +140,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse(argv)
     import workers.stages.builtin  # noqa: F401  (registers the built-in stage kinds)
     from orchestrator.bus.session import ZenohConfigError
+    from orchestrator.client import OrchestratorRefused
     from orchestrator.config import ConfigError
     from orchestrator.logs import setup_logging
     from orchestrator.plan import PlanError
     from orchestrator.store.artifacts import ArtifactError
-    from orchestrator.client import OrchestratorRefused
     from orchestrator.store.state import StateError
 
     setup_logging(args.log_level or ("WARNING" if args.command in ("run", "validate", "schema", "replay", "status", "report") else None))
@@ -378,7 +378,7 @@ def cmd_replay(args, console: Console) -> int:
 
 def cmd_report(args, console: Console) -> int:
     from orchestrator.compare import CompareError, expand_ids, write_comparison
-    from orchestrator.store.artifacts import ArtifactStore, ArtifactError, run_key
+    from orchestrator.store.artifacts import ArtifactStore, run_key
 
     store = ArtifactStore(args.artifacts)
     try:
@@ -386,10 +386,7 @@ def cmd_report(args, console: Console) -> int:
     except CompareError as e:
         raise UsageError(str(e)) from None
     if len(run_ids) == 1 and args.runs == run_ids and not (args.out or args.compare):
-        try:
-            text = store.read_file(run_key(run_ids[0]), "report.md")
-        except ArtifactError as e:
-            raise UsageError(str(e)) from None
+        text = store.read_file(run_key(run_ids[0]), "report.md")  # an ArtifactError is told by main
         if text is None:
             raise UsageError(f"no report for run {run_ids[0]} under {args.artifacts}")
         print(text.decode())
