@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 from typing import Annotated, Any, Literal, Union
 
-import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
 Vec3 = tuple[float, float, float]
@@ -286,9 +285,9 @@ class ThreeBoxesConfig(_TaskBase):
     @model_validator(mode="after")
     def _has_a_start_layout(self) -> ThreeBoxesConfig:
         """Checked here, not when the first episode is drawn: a run would fail in its worker."""
-        from workers.sim.variants import sample_box_starts  # variants imports this module
+        from workers.sim.variants import has_box_layout  # variants imports this module
 
-        if sample_box_starts(self, np.random.default_rng(0)) is None:
+        if not has_box_layout(self):
             raise ValueError(
                 f"no start layout of the three boxes fits: on the line from line_start {self.line_start} to line_end "
                 f"{self.line_end} m, boxes of {self.boxes.size} m with min_box_gap {self.min_box_gap} m between them, "

@@ -8,6 +8,7 @@ can draw any variant without drawing the ones before it.
 
 from __future__ import annotations
 
+import functools
 from itertools import permutations
 from typing import Literal
 
@@ -95,6 +96,13 @@ class VariantSampler:
         if starts is None:  # ThreeBoxesConfig refuses a config without any layout; this one has too few
             raise RuntimeError(f"no box layout satisfies the ThreeBoxes config's spacing constraints in {_MAX_TRIES} tries")
         return starts
+
+
+@functools.lru_cache(maxsize=256)
+def has_box_layout(cfg: ThreeBoxesConfig) -> bool:
+    """Whether a seeded search finds any start layout (cached: a config is built many times, and
+    one search takes milliseconds)."""
+    return sample_box_starts(cfg, np.random.default_rng(0)) is not None
 
 
 def sample_box_starts(cfg: ThreeBoxesConfig, rng: np.random.Generator) -> tuple[float, float, float] | None:
