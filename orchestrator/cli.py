@@ -11,6 +11,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from rich.console import Console
 
@@ -350,6 +351,10 @@ def cmd_schema(args, console: Console) -> int:
 def cmd_replay(args, console: Console) -> int:
     from orchestrator import replay
 
+    if os.path.isdir(args.file):
+        logs = sorted(str(p.relative_to(args.file)) for p in Path(args.file).rglob("*.mcap"))[:3]
+        hint = f" (it holds {', '.join(logs)}{', ...' if len(logs) == 3 else ''})" if logs else ""
+        raise UsageError(f"{args.file} is a directory: give one MCAP file{hint}")
     if not os.path.isfile(args.file):
         raise UsageError(f"{args.file}: no such file")
     if args.publish and not args.speed > 0:  # before connecting to anything

@@ -107,6 +107,8 @@ def test_replay_summary_episode_and_video(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == f"error: {path}: fps must be at least 1, got 0"
     assert main(["replay", str(path), "--publish", "--speed", "0", "--connect", "tcp/127.0.0.1:1"]) == 2
     assert capsys.readouterr().err.strip() == "error: --speed must be above 0, got 0.0"  # without trying to connect
+    assert main(["replay", str(tmp_path)]) == 2  # a run's directory instead of one of its logs
+    assert capsys.readouterr().err.strip() == f"error: {tmp_path} is a directory: give one MCAP file (it holds log.mcap)"
 
 
 def test_replay_of_a_truncated_file_warns_and_reads_what_is_there(tmp_path, capsys):

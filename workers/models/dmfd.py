@@ -152,17 +152,17 @@ class DMfDConfig(StageConfig):
     def _known_sources(cls, value: DemoSource | dict[DemoSource, float]) -> DemoSource | dict[DemoSource, float]:
         names = [value] if isinstance(value, str) else list(value)
         if "teacher" in names:
-            raise ValueError("demos: teacher episodes carry the teacher's actions in the teacher's morphology (n "
+            raise ValueError("teacher episodes carry the teacher's actions in the teacher's morphology (n "
                              "pickers, one step), not the student's: DMfD cannot learn from them; use student (the "
                              "convert stage's D_student) or demo1p")
         if isinstance(value, dict):
             if not value:
-                raise ValueError("demos: a mixture needs at least one source, e.g. {student: 0.5, demo1p: 0.5}")
+                raise ValueError("a mixture needs at least one source, e.g. {student: 0.5, demo1p: 0.5}")
             if "none" in value:
-                raise ValueError("demos: none cannot be part of a mixture")
+                raise ValueError("none cannot be part of a mixture")
             bad = {k: w for k, w in value.items() if not (w > 0 and math.isfinite(w))}
             if bad:
-                raise ValueError(f"demos: mixture weights must be positive numbers, got {bad}")
+                raise ValueError(f"mixture weights must be positive numbers, got {bad}")
         return value
 
     @model_validator(mode="after")
