@@ -3,6 +3,7 @@ than a table of numbers."""
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -11,10 +12,21 @@ import numpy as np
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
+
+#: Characters of a 9 pt title per inch of figure width: titles name the run's settings and would
+#: run past a narrow figure's edge on one line.
+TITLE_CHARS_PER_INCH = 13
+
+
+def fitted_title(title: str, width_in: float) -> str:
+    """The title broken into lines that fit a figure ``width_in`` inches wide."""
+    return textwrap.fill(title, width=int(width_in * TITLE_CHARS_PER_INCH))
 
 
 def _save(fig, ax, path: Path, title: str) -> Path:
-    ax.set_title(title, fontsize=9)
+    ax.set_title(fitted_title(title, fig.get_figwidth()), fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -48,6 +60,7 @@ def training_curve(curves: dict[str, Sequence[float]], path: Path, title: str, y
     if best_epoch is not None:
         ax.axvline(best_epoch, color="grey", linestyle="--", linewidth=1, label=f"best (epoch {best_epoch})")
     ax.set_yscale("log")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("epoch")
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
