@@ -450,10 +450,6 @@ class Scheduler:
             self._finish_run(run_id, "cancelled", "cancelled by request")
         return Ack(ok=True, message=f"run {run_id} cancelled")
 
-    def job_cancelled(self, job_id: str) -> bool:
-        row = self.db.one("SELECT status FROM jobs WHERE job_id=?", (job_id,))
-        return row is None or row["status"] == "cancelled"
-
     def run_status(self, run_id: str) -> RunStatus | None:
         run = self.db.one("SELECT * FROM runs WHERE run_id=?", (run_id,))
         if run is None:

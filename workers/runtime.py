@@ -36,6 +36,7 @@ from orchestrator.bus.messages import (
     Progress,
     ResultReport,
     RunEvent,
+    RunStatus,
     WorkerInfo,
     json_safe,
 )
@@ -46,6 +47,8 @@ from workers.stages import registry
 from workers.stages.base import Shard
 
 CHECKPOINT_FILE = "checkpoint.pt"
+#: A run in either state wants its jobs stopped.
+RUN_ENDED = ("cancelled", "failed")
 
 log = logging.getLogger("mail.worker")
 
@@ -204,12 +207,18 @@ class Worker:
                 ev = RunEvent.decode(sample.payload.to_bytes())
             except BadMessage:
                 return
-            if ev.type == "run" and ev.status in ("cancelled", "failed"):
+            if ev.type == "run" and ev.status in RUN_ENDED:
                 cancelled.set()
 
         shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
         sub = self._session.declare_subscriber(self.keys.event(job.run_id), on_event)
         self._running[job.job_id] = cancelled
+        # A run cancelled between the lease and the subscription above told nobody. The query goes
+        # out after the subscription on the same link, so a later event reaches the subscriber and
+        # an earlier one is in the answer (the orchestrator publishes events after committing them).
+        status = self._ask(self.keys.run_status(job.run_id), b"", RunStatus, self.settings.lease_timeout_s)
+        if status is not None and status.status in RUN_ENDED:
+            cancelled.set()
         store = self._store(job)
         staging = None
         try:

@@ -7,6 +7,7 @@ import json
 import os
 import signal
 import textwrap
+import threading
 import time
 
 import pytest
@@ -16,6 +17,7 @@ from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import Ack, LeaseReply, LeaseRequest, LogLine, Progress, SubmitReply, WorkerInfo
 from orchestrator.bus.session import open_session
 from orchestrator.client import Client
+from workers.runtime import Worker, WorkerSettings
 from workers.stages import registry
 
 from tests.service.harness import Bus, db_rows, orchestrator_settings, spawn_orchestrator, stop_process, wait_for
@@ -170,6 +172,38 @@ def test_cancel_stops_the_job_and_frees_the_worker(tmp_path, orchestrator, bus):
     assert not bus.client.cancel(run_id).ok  # already cancelled
     other = bus.client.submit(two_stage(tmp_path)).run_ids[0]
     assert bus.client.wait([other], timeout_s=30)[other].status == "succeeded"
+
+
+def test_a_cancel_between_a_lease_and_the_workers_subscription_still_stops_the_job(tmp_path, orchestrator, bus):
+    """A worker hears of a cancellation on its run's event key, which it subscribes to only once
+    it holds the job: an event published in between reaches nobody. Here the whole gap is
+    forced: the job is leased, the run cancelled, and only then does a worker run the job."""
+    waiting = write_experiment(tmp_path, """
+        name: waiting
+        stages:
+          wait: {kind: svctest_wait, max_seconds: 60}
+        """, "wait.yaml")
+    run_id = bus.client.submit(waiting).run_ids[0]
+    keys = Keys("mail")
+    request = LeaseRequest(worker_id="probe", slot=0, kinds=["svctest_wait"],
+                           code_versions={"svctest_wait": registry.code_version("svctest_wait")})
+    token = bus.session.liveliness().declare_token(keys.worker("probe"))
+    try:
+        def lease():
+            reply = next(iter(bus.session.get(keys.lease, payload=request.encode(), timeout=5)))
+            return LeaseReply.decode(reply.ok.payload.to_bytes()).job
+
+        job = wait_for(lease, what="the lease")
+        assert bus.client.cancel(run_id).ok  # its event goes out before anyone subscribes to the run
+        worker = Worker(WorkerSettings(connect=[bus.endpoint], worker_id="probe", kinds=["svctest_wait"], result_deadline_s=5))
+        worker._session = bus.session
+        running = threading.Thread(target=worker._execute, args=(job,), daemon=True)
+        running.start()
+        running.join(20)
+        assert not running.is_alive(), "the job ran on: the worker missed the cancellation"
+        assert db_rows(bus.artifacts, "SELECT status FROM attempts") == [("cancelled",)]
+    finally:
+        token.undeclare()
 
 
 def test_malformed_messages_are_rejected_and_the_service_keeps_working(tmp_path, orchestrator, bus):
