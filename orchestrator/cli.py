@@ -350,6 +350,7 @@ def cmd_schema(args, console: Console) -> int:
 
 def cmd_replay(args, console: Console) -> int:
     from orchestrator import replay
+    from workers.trajlog import starts_as_mcap
 
     if os.path.isdir(args.file):
         logs = sorted(str(p.relative_to(args.file)) for p in Path(args.file).rglob("*.mcap"))[:3]
@@ -357,6 +358,8 @@ def cmd_replay(args, console: Console) -> int:
         raise UsageError(f"{args.file} is a directory: give one MCAP file{hint}")
     if not os.path.isfile(args.file):
         raise UsageError(f"{args.file}: no such file")
+    if not starts_as_mcap(args.file):
+        raise UsageError(f"{args.file} is not an MCAP file (it does not start with MCAP's magic bytes)")
     if args.publish and not args.speed > 0:  # before connecting to anything
         raise UsageError(f"--speed must be above 0, got {args.speed}")
     try:

@@ -107,6 +107,11 @@ def test_replay_summary_episode_and_video(tmp_path, capsys):
     assert capsys.readouterr().err.strip() == f"error: {path}: fps must be at least 1, got 0"
     assert main(["replay", str(path), "--publish", "--speed", "0", "--connect", "tcp/127.0.0.1:1"]) == 2
     assert capsys.readouterr().err.strip() == "error: --speed must be above 0, got 0.0"  # without trying to connect
+    garbage = tmp_path / "notes.mcap"
+    garbage.write_text("not a log")
+    assert main(["replay", str(garbage)]) == 2
+    assert capsys.readouterr().err.strip() == f"error: {garbage} is not an MCAP file (it does not start with MCAP's magic bytes)"
+    garbage.unlink()
     assert main(["replay", str(tmp_path)]) == 2  # a run's directory instead of one of its logs
     assert capsys.readouterr().err.strip() == f"error: {tmp_path} is a directory: give one MCAP file (it holds log.mcap)"
 

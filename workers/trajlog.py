@@ -172,6 +172,13 @@ _XYZ_FIELDS = [
 ]
 
 
+def starts_as_mcap(path: str | os.PathLike) -> bool:
+    """Whether the file begins with MCAP's magic bytes, which a writer puts down before anything
+    else: a file without them holds nothing a reader could recover."""
+    with open(path, "rb") as f:
+        return f.read(len(_MCAP_MAGIC)) == _MCAP_MAGIC
+
+
 def _spans(indices: list[int]) -> str:
     """Sorted episode indices as runs, such as '0-1999' or '0-4, 7, 9-12': a log holds thousands."""
     runs: list[list[int]] = []
