@@ -11,6 +11,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from itertools import islice
 from pathlib import Path
 
 from rich.console import Console
@@ -353,8 +354,9 @@ def cmd_replay(args, console: Console) -> int:
     from workers.trajlog import starts_as_mcap
 
     if os.path.isdir(args.file):
-        logs = sorted(str(p.relative_to(args.file)) for p in Path(args.file).rglob("*.mcap"))[:3]
-        hint = f" (it holds {', '.join(logs)}{', ...' if len(logs) == 3 else ''})" if logs else ""
+        found = list(islice(Path(args.file).rglob("*.mcap"), 4))  # a few, not a whole artifact root's walk
+        logs = sorted(str(p.relative_to(args.file)) for p in found[:3])
+        hint = f" (it holds {', '.join(logs)}{', ...' if len(found) > 3 else ''})" if logs else ""
         raise UsageError(f"{args.file} is a directory: give one MCAP file{hint}")
     if not os.path.isfile(args.file):
         raise UsageError(f"{args.file}: no such file")
