@@ -17,12 +17,13 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 from orchestrator.bus.messages import (
     Ack,
     InputRef,
     JobSpec,
+    JobState,
     LeaseReply,
     LeaseRequest,
     ResultReport,
@@ -259,8 +260,17 @@ class Scheduler:
         if others == 0:
             self.db.conn.execute("UPDATE computations SET status='cancelled', finished=? WHERE comp_id=? AND status='running'",
                                   (time.time(), comp_id))
-            self.db.conn.execute("UPDATE jobs SET status='cancelled' WHERE comp_id=? AND status IN ('pending','waiting','leased')",
-                                  (comp_id,))
+            self._cancel_jobs(comp_id)
+
+    def _cancel_jobs(self, comp_id: str) -> None:
+        """Cancel a computation's unfinished jobs. A worker stops on its job's own event, not on
+        its run's end, because a job another live run shares must go on; the event goes to every
+        run attached, ended or not, since the run named in the worker's lease may have ended."""
+        leased = self.db.query("SELECT * FROM jobs WHERE comp_id=? AND status='leased'", (comp_id,))
+        self.db.conn.execute("UPDATE jobs SET status='cancelled' WHERE comp_id=? AND status IN ('pending','waiting','leased')",
+                              (comp_id,))
+        for job in leased:
+            self._job_event(job, "cancelled", attached="all")
 
     # -- leasing -------------------------------------------------------------------------------
 
@@ -297,7 +307,7 @@ class Scheduler:
                 c.execute("INSERT INTO attempts (job_id, attempt, worker_id, started, status) VALUES (?,?,?,?,?)",
                           (job["job_id"], attempt, req.worker_id, now, "running"))
                 spec = self._job_spec(job, attempt, run_stage["run_id"], run_stage["name"])
-                self._event(RunEvent(run_id=spec.run_id, type="job", stage=spec.stage, status="leased",
+                self._event(RunEvent(run_id=spec.run_id, type="job", stage=spec.stage, status="leased", job_id=spec.job_id,
                                      message=f"{spec.job_id} ({_job_label(job)}) attempt {attempt} to {req.worker_id}"))
                 return LeaseReply(job=spec)
         if mismatched:
@@ -394,8 +404,7 @@ class Scheduler:
         now = time.time()
         self.db.conn.execute("UPDATE computations SET status='failed', error=?, finished=? WHERE comp_id=?",
                               (error, now, comp["comp_id"]))
-        self.db.conn.execute("UPDATE jobs SET status='cancelled' WHERE comp_id=? AND status IN ('pending','waiting','leased')",
-                              (comp["comp_id"],))
+        self._cancel_jobs(comp["comp_id"])
         for rs in self.db.query("SELECT run_id, name FROM run_stages WHERE comp_id=? AND status='running'", (comp["comp_id"],)):
             self._fail_runs_of_stage(rs["run_id"], rs["name"], f"stage {rs['name']!r}: {error}", tb)
 
@@ -432,9 +441,12 @@ class Scheduler:
             comp = self.db.one("SELECT * FROM computations WHERE comp_id=?", (job["comp_id"],))
             self._fail_computation(comp, f"{_job_label(job)}: {reason} on all {job['max_attempts']} attempts")
 
-    def _job_event(self, job: Any, status: str, message: str = "") -> None:
-        for rs in self.db.query("SELECT run_id, name FROM run_stages WHERE comp_id=? AND status='running'", (job["comp_id"],)):
-            self._event(RunEvent(run_id=rs["run_id"], type="job", stage=rs["name"], status=status,
+    def _job_event(self, job: Any, status: str, message: str = "", attached: Literal["running", "all"] = "running") -> None:
+        """An event of one job on the event key of each run whose stage is attached to its
+        computation: the running ones, or (``attached="all"``) every one."""
+        only_running = " AND status='running'" if attached == "running" else ""
+        for rs in self.db.query(f"SELECT run_id, name FROM run_stages WHERE comp_id=?{only_running}", (job["comp_id"],)):
+            self._event(RunEvent(run_id=rs["run_id"], type="job", stage=rs["name"], status=status, job_id=job["job_id"],
                                  message=f"{job['job_id']} ({_job_label(job)}) {message}".strip()))
 
     # -- cancellation and status ---------------------------------------------------------------
@@ -449,6 +461,10 @@ class Scheduler:
             self._cancel_rest(run_id)
             self._finish_run(run_id, "cancelled", "cancelled by request")
         return Ack(ok=True, message=f"run {run_id} cancelled")
+
+    def job_state(self, job_id: str) -> JobState | None:
+        job = self.db.one("SELECT status, attempts FROM jobs WHERE job_id=?", (job_id,))
+        return None if job is None else JobState(job_id=job_id, status=job["status"], attempt=job["attempts"])
 
     def run_status(self, run_id: str) -> RunStatus | None:
         run = self.db.one("SELECT * FROM runs WHERE run_id=?", (run_id,))

@@ -94,6 +94,7 @@ class Orchestrator:
             self._session.declare_queryable(k.runs, self._guard(self._on_runs)),
             self._session.declare_queryable(k.runs_any, self._guard(self._on_run_status)),
             self._session.declare_queryable(k.cancel_any, self._guard(self._on_cancel)),
+            self._session.declare_queryable(k.jobs_any, self._guard(self._on_job_state)),
             self._session.declare_queryable(k.lease, self._guard(self._on_lease)),
             self._session.declare_queryable(k.result_any, self._guard(self._on_result)),
         ]
@@ -184,6 +185,14 @@ class Orchestrator:
             _reply_err(query, f"no run {run_id}")
         else:
             _reply(query, status)
+
+    def _on_job_state(self, query) -> None:
+        job_id = self.keys.last_chunk(str(query.key_expr))
+        state = self.scheduler.job_state(job_id)
+        if state is None:
+            _reply_err(query, f"no job {job_id}")
+        else:
+            _reply(query, state)
 
     def _on_cancel(self, query) -> None:
         _reply(query, self.scheduler.cancel(self.keys.last_chunk(str(query.key_expr))))

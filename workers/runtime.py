@@ -30,13 +30,13 @@ from orchestrator.bus.messages import (
     Ack,
     BadMessage,
     JobSpec,
+    JobState,
     LeaseReply,
     LeaseRequest,
     LogLine,
     Progress,
     ResultReport,
     RunEvent,
-    RunStatus,
     WorkerInfo,
     json_safe,
 )
@@ -47,8 +47,6 @@ from workers.stages import registry
 from workers.stages.base import Shard
 
 CHECKPOINT_FILE = "checkpoint.pt"
-#: A run in either state wants its jobs stopped.
-RUN_ENDED = ("cancelled", "failed")
 
 log = logging.getLogger("mail.worker")
 
@@ -207,17 +205,18 @@ class Worker:
                 ev = RunEvent.decode(sample.payload.to_bytes())
             except BadMessage:
                 return
-            if ev.type == "run" and ev.status in RUN_ENDED:
+            if ev.type == "job" and ev.job_id == job.job_id and ev.status == "cancelled":
                 cancelled.set()
 
         shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
         sub = self._session.declare_subscriber(self.keys.event(job.run_id), on_event)
         self._running[job.job_id] = cancelled
-        # A run cancelled between the lease and the subscription above told nobody. The query goes
+        # A job cancelled between the lease and the subscription above told nobody. The query goes
         # out after the subscription on the same link, so a later event reaches the subscriber and
         # an earlier one is in the answer (the orchestrator publishes events after committing them).
-        status = self._ask(self.keys.run_status(job.run_id), b"", RunStatus, self.settings.lease_timeout_s)
-        if status is not None and status.status in RUN_ENDED:
+        # A job leased again meanwhile (this worker was taken for lost) is no longer this one's.
+        state = self._ask(self.keys.job(job.job_id), b"", JobState, self.settings.lease_timeout_s)
+        if state is not None and (state.status != "leased" or state.attempt != job.attempt):
             cancelled.set()
         store = self._store(job)
         staging = None

@@ -55,6 +55,13 @@ class Keys:
     def cancel_any(self) -> str:
         return f"{self.prefix}/orch/cancel/*"
 
+    def job(self, job_id: str) -> str:
+        return f"{self.prefix}/orch/jobs/{chunk(job_id)}"
+
+    @property
+    def jobs_any(self) -> str:
+        return f"{self.prefix}/orch/jobs/*"
+
     @property
     def lease(self) -> str:
         return f"{self.prefix}/orch/lease"

@@ -159,12 +159,22 @@ class RunList(Message):
     runs: list[RunStatus]
 
 
+class JobState(Message):
+    """Where a job stands. A worker asks once it has subscribed to its job's events; a job that
+    is no longer leased to its attempt (cancelled, or leased again) is not the worker's to run."""
+
+    job_id: str = Identifier
+    status: Literal["pending", "waiting", "leased", "succeeded", "failed", "cancelled"]
+    attempt: int = Field(ge=0)
+
+
 class RunEvent(Message):
     run_id: str
     ts: float = Field(default_factory=time.time)
     type: Literal["run", "stage", "job"]
     status: str
     stage: str | None = None
+    job_id: str | None = None
     message: str = ""
     cached: bool = False
 

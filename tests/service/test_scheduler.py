@@ -147,3 +147,28 @@ def test_a_job_handed_back_by_a_stopping_worker_is_leased_again(sched, tmp_path)
     again = lease(sched, "w2").job
     assert again.job_id == job.job_id and again.attempt == 2
     assert sched.run_status(run_id).status == "running"
+
+
+WAIT = """
+    name: unit
+    stages:
+      wait: {kind: svctest_wait, max_seconds: 60}
+    """
+
+
+def job_cancellations(sched, job_id):
+    return sorted(e.run_id for e in sched.events if e.type == "job" and e.status == "cancelled" and e.job_id == job_id)
+
+
+def test_a_shared_job_is_cancelled_only_when_no_live_run_needs_it_and_every_attached_run_hears_it(sched, tmp_path):
+    (first,), _ = sched.submit(experiment(tmp_path, WAIT))
+    job = lease(sched).job
+    (second,), _ = sched.submit(experiment(tmp_path, WAIT))
+    assert sched.cancel(first).ok
+    assert sched.job_state(job.job_id).status == "leased" and job_cancellations(sched, job.job_id) == []
+    assert sched.cancel(second).ok
+    state = sched.job_state(job.job_id)
+    assert (state.status, state.attempt) == ("cancelled", 1)
+    # the lease named the first run, whose key the worker listens on although that run has ended
+    assert job.run_id == first and job_cancellations(sched, job.job_id) == sorted([first, second])
+    assert sched.job_state("j-nothing") is None

@@ -40,10 +40,31 @@ def two_stage(tmp_path, seconds_per_item: float = 0.0, items: int = 8, per_shard
         """)
 
 
-
-
 def report(artifacts, run_id):
     return json.loads((artifacts / "runs" / run_id / "report.json").read_text())
+
+
+def _lease_as_probe(bus, kind: str):
+    """Lease a job under a liveliness token of a worker that is not running: the caller decides
+    what happens before a `Worker` runs it."""
+    keys = Keys("mail")
+    request = LeaseRequest(worker_id="probe", slot=0, kinds=[kind], code_versions={kind: registry.code_version(kind)})
+    token = bus.session.liveliness().declare_token(keys.worker("probe"))
+
+    def lease():
+        reply = next(iter(bus.session.get(keys.lease, payload=request.encode(), timeout=5)))
+        return LeaseReply.decode(reply.ok.payload.to_bytes()).job
+
+    return wait_for(lease, what="the lease"), token
+
+
+def _run_as_probe(bus, job, within_s: float = 20) -> None:
+    worker = Worker(WorkerSettings(connect=[bus.endpoint], worker_id="probe", kinds=[job.kind], result_deadline_s=5))
+    worker._session = bus.session
+    running = threading.Thread(target=worker._execute, args=(job,), daemon=True)
+    running.start()
+    running.join(within_s)
+    assert not running.is_alive(), "the job ran on"
 
 
 def test_sharded_run_on_two_workers_completes_and_merges(tmp_path, orchestrator, bus):
@@ -184,26 +205,48 @@ def test_a_cancel_between_a_lease_and_the_workers_subscription_still_stops_the_j
           wait: {kind: svctest_wait, max_seconds: 60}
         """, "wait.yaml")
     run_id = bus.client.submit(waiting).run_ids[0]
-    keys = Keys("mail")
-    request = LeaseRequest(worker_id="probe", slot=0, kinds=["svctest_wait"],
-                           code_versions={"svctest_wait": registry.code_version("svctest_wait")})
-    token = bus.session.liveliness().declare_token(keys.worker("probe"))
+    job, token = _lease_as_probe(bus, "svctest_wait")
     try:
-        def lease():
-            reply = next(iter(bus.session.get(keys.lease, payload=request.encode(), timeout=5)))
-            return LeaseReply.decode(reply.ok.payload.to_bytes()).job
-
-        job = wait_for(lease, what="the lease")
         assert bus.client.cancel(run_id).ok  # its event goes out before anyone subscribes to the run
-        worker = Worker(WorkerSettings(connect=[bus.endpoint], worker_id="probe", kinds=["svctest_wait"], result_deadline_s=5))
-        worker._session = bus.session
-        running = threading.Thread(target=worker._execute, args=(job,), daemon=True)
-        running.start()
-        running.join(20)
-        assert not running.is_alive(), "the job ran on: the worker missed the cancellation"
+        _run_as_probe(bus, job)
         assert db_rows(bus.artifacts, "SELECT status FROM attempts") == [("cancelled",)]
     finally:
         token.undeclare()
+
+
+def test_a_job_that_another_live_run_shares_goes_on_when_the_run_that_started_it_is_cancelled(tmp_path, orchestrator, bus):
+    bus.worker()
+    waiting = write_experiment(tmp_path, """
+        name: waiting
+        stages:
+          wait: {kind: svctest_wait, max_seconds: 3}
+        """, "wait.yaml")
+    first = bus.client.submit(waiting).run_ids[0]
+    wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM attempts") == [("running",)], 30, what="the job to start")
+    second = bus.client.submit(waiting).run_ids[0]
+    assert db_rows(bus.artifacts, "SELECT COUNT(*), COUNT(DISTINCT comp_id) FROM run_stages") == [(2, 1)]
+    assert bus.client.cancel(first).ok
+    assert bus.client.wait([second], timeout_s=60)[second].status == "succeeded"
+    assert bus.client.status(first).status == "cancelled"
+    # the worker ran on: the first attempt finished it (before, it stopped and a second attempt began again)
+    assert db_rows(bus.artifacts, "SELECT attempt, status FROM attempts") == [(1, "succeeded")]
+
+
+def test_a_worker_taken_for_lost_stops_the_job_that_was_leased_again(tmp_path, orchestrator, bus):
+    """The orchestrator leases a job again when its worker's token goes; should that worker still
+    run it, its result would be dropped as stale. It asks for its job's state once subscribed."""
+    waiting = write_experiment(tmp_path, """
+        name: waiting
+        stages:
+          wait: {kind: svctest_wait, max_seconds: 60}
+        """, "wait.yaml")
+    bus.client.submit(waiting)
+    job, token = _lease_as_probe(bus, "svctest_wait")
+    token.undeclare()
+    wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM jobs") == [("pending",)], 15, what="the job to be requeued")
+    _run_as_probe(bus, job)
+    assert db_rows(bus.artifacts, "SELECT attempt, status FROM attempts") == [(1, "lost")]
+    assert db_rows(bus.artifacts, "SELECT status FROM jobs") == [("pending",)]
 
 
 def test_malformed_messages_are_rejected_and_the_service_keeps_working(tmp_path, orchestrator, bus):
