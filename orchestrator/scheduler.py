@@ -293,11 +293,7 @@ class Scheduler:
                 if req.code_versions.get(kind) != registry.code_version(kind):
                     mismatched.add(kind)
                     continue
-                run_stage = self.db.one(
-                    "SELECT rs.run_id, rs.name FROM run_stages rs JOIN runs ON runs.run_id = rs.run_id"
-                    " WHERE rs.comp_id=? AND rs.status='running' AND runs.status='running' ORDER BY runs.created LIMIT 1",
-                    (job["comp_id"],),
-                )
+                run_stage = self._reporting_stage(job["comp_id"])
                 if run_stage is None:
                     continue
                 attempt = job["attempts"] + 1
@@ -463,8 +459,21 @@ class Scheduler:
         return Ack(ok=True, message=f"run {run_id} cancelled")
 
     def job_state(self, job_id: str) -> JobState | None:
-        job = self.db.one("SELECT status, attempts FROM jobs WHERE job_id=?", (job_id,))
-        return None if job is None else JobState(job_id=job_id, status=job["status"], attempt=job["attempts"])
+        job = self.db.one("SELECT status, attempts, comp_id FROM jobs WHERE job_id=?", (job_id,))
+        if job is None:
+            return None
+        rs = self._reporting_stage(job["comp_id"])
+        return JobState(job_id=job_id, status=job["status"], attempt=job["attempts"],
+                        run_id=rs["run_id"] if rs else None, stage=rs["name"] if rs else None)
+
+    def _reporting_stage(self, comp_id: str) -> Any:
+        """The stage of the oldest live run attached to a computation: a lease names it, and its
+        keys carry the job's progress."""
+        return self.db.one(
+            "SELECT rs.run_id, rs.name FROM run_stages rs JOIN runs ON runs.run_id = rs.run_id"
+            " WHERE rs.comp_id=? AND rs.status='running' AND runs.status='running' ORDER BY runs.created LIMIT 1",
+            (comp_id,),
+        )
 
     def run_status(self, run_id: str) -> RunStatus | None:
         run = self.db.one("SELECT * FROM runs WHERE run_id=?", (run_id,))

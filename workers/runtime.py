@@ -8,6 +8,7 @@ worker's liveliness token is what tells the orchestrator it still holds its jobs
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
@@ -43,6 +44,7 @@ from orchestrator.bus.messages import (
 from orchestrator.bus.session import DEFAULT_ENDPOINT, ConnectStopped, open_session, undeclare_all
 from orchestrator.store.artifacts import ArtifactStore, checkpoint_key
 from workers.context import JobCancelled, MergeContext, StageContext
+from workers.job_watch import JobWatch
 from workers.stages import registry
 from workers.stages.base import Shard
 
@@ -198,30 +200,17 @@ class Worker:
         return self._stores[root]
 
     def _execute(self, job: JobSpec) -> None:
-        cancelled = threading.Event()
-
-        def on_event(sample):
-            try:
-                ev = RunEvent.decode(sample.payload.to_bytes())
-            except BadMessage:
-                return
-            if ev.type == "job" and ev.job_id == job.job_id and ev.status == "cancelled":
-                cancelled.set()
-
         shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
-        sub = self._session.declare_subscriber(self.keys.event(job.run_id), on_event)
-        self._running[job.job_id] = cancelled
-        # A job cancelled between the lease and the subscription above told nobody. The query goes
-        # out after the subscription on the same link, so a later event reaches the subscriber and
-        # an earlier one is in the answer (the orchestrator publishes events after committing them).
-        # A job leased again meanwhile (this worker was taken for lost) is no longer this one's.
-        state = self._ask(self.keys.job(job.job_id), b"", JobState, self.settings.lease_timeout_s)
-        if state is not None and (state.status != "leased" or state.attempt != job.attempt):
-            cancelled.set()
+        ask = functools.partial(self._ask, timeout=self.settings.lease_timeout_s)
+        with JobWatch(self._session, self.keys, job, ask) as watch:
+            self._run_watched(job, watch, shard_label)
+
+    def _run_watched(self, job: JobSpec, watch: JobWatch, shard_label: str) -> None:
+        self._running[job.job_id] = watch.cancelled
         store = self._store(job)
         staging = None
         try:
-            ctx, stage = self._context(job, store, cancelled, shard_label)
+            ctx, stage = self._context(job, store, watch, shard_label)
             staging = ctx.output_dir
             ctx.progress(0, None, force=True)
             metrics = stage.merge(ctx) if job.role == "merge" else stage.run(ctx)
@@ -245,14 +234,13 @@ class Worker:
             result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id, status="failed",
                                   error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-8000:])
         finally:
-            sub.undeclare()
             self._running.pop(job.job_id, None)
         if staging is not None and staging.exists() and result.status != "succeeded":
             shutil.rmtree(staging, ignore_errors=True)
         self._report(result)
         self.jobs_done += 1
 
-    def _context(self, job: JobSpec, store: ArtifactStore, cancelled: threading.Event, shard_label: str):
+    def _context(self, job: JobSpec, store: ArtifactStore, watch: JobWatch, shard_label: str):
         stage_cls = registry.get(job.kind)
         config = stage_cls.Config.model_validate(job.config)
         stage = stage_cls(config, seed=job.seed)
@@ -263,9 +251,9 @@ class Worker:
             config=config, seed=job.seed, run_id=job.run_id, stage=job.stage, job_id=job.job_id, output_dir=staging,
             inputs=inputs, input_metrics=input_metrics,
             shard=Shard(job.shard.index, job.shard.count, job.shard.params) if job.shard else None,
-            publish_progress=self._progress_publisher(job, shard_label),
-            publish_log=self._log_publisher(job, shard_label),
-            cancelled=cancelled, min_progress_interval_s=self.settings.progress_interval_s,
+            publish_progress=self._progress_publisher(watch, shard_label),
+            publish_log=self._log_publisher(watch, shard_label),
+            cancelled=watch.cancelled, min_progress_interval_s=self.settings.progress_interval_s,
             save_checkpoint=lambda data: store.write_file(checkpoint_key(job.output), CHECKPOINT_FILE, data),
             load_checkpoint=lambda: store.read_file(checkpoint_key(job.output), CHECKPOINT_FILE),
         )
@@ -275,26 +263,24 @@ class Worker:
             return MergeContext(**common, shard_dirs=dirs, shard_metrics=metrics), stage
         return StageContext(**common), stage
 
-    def _progress_publisher(self, job: JobSpec, shard_label: str) -> Callable[..., None]:
-        key = self.keys.progress(job.run_id, job.stage, shard_label)
-
+    def _progress_publisher(self, watch: JobWatch, shard_label: str) -> Callable[..., None]:
         def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
-            msg = Progress(run_id=job.run_id, stage=job.stage, shard=shard_label, worker_id=self.worker_id,
+            run_id, stage = watch.target
+            msg = Progress(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
                            done=done, total=total, unit=unit, metrics=metrics)
             # intermediate updates may be dropped under congestion; the final one may not
             final = total is not None and done >= total
-            self._session.put(key, msg.encode(),
+            self._session.put(self.keys.progress(run_id, stage, shard_label), msg.encode(),
                               congestion_control=zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP)
 
         return publish
 
-    def _log_publisher(self, job: JobSpec, shard_label: str) -> Callable[[str, str], None]:
-        key = self.keys.log(job.run_id, job.stage)
-
+    def _log_publisher(self, watch: JobWatch, shard_label: str) -> Callable[[str, str], None]:
         def publish(level: str, message: str) -> None:
-            msg = LogLine(run_id=job.run_id, stage=job.stage, shard=shard_label, worker_id=self.worker_id,
+            run_id, stage = watch.target
+            msg = LogLine(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
                           level=level, message=message)
-            self._session.put(key, msg.encode())
+            self._session.put(self.keys.log(run_id, stage), msg.encode())
 
         return publish
 

@@ -15,7 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 #: Generous upper bound on one message; an experiment bundle is a few kB.
 MAX_MESSAGE_BYTES = 8 * 1024 * 1024
 
-Identifier = Field(pattern=r"^[A-Za-z0-9_.\-]{1,128}$")
+IDENTIFIER = r"^[A-Za-z0-9_.\-]{1,128}$"
+Identifier = Field(pattern=IDENTIFIER)
 
 M = TypeVar("M", bound="Message")
 
@@ -160,12 +161,15 @@ class RunList(Message):
 
 
 class JobState(Message):
-    """Where a job stands. A worker asks once it has subscribed to its job's events; a job that
-    is no longer leased to its attempt (cancelled, or leased again) is not the worker's to run."""
+    """Where a job stands, and the live run whose keys its progress goes to (the oldest attached;
+    None when none is live). A job no longer leased to a worker's attempt (cancelled, or leased
+    again) is not that worker's to run."""
 
     job_id: str = Identifier
     status: Literal["pending", "waiting", "leased", "succeeded", "failed", "cancelled"]
     attempt: int = Field(ge=0)
+    run_id: str | None = Field(None, pattern=IDENTIFIER)
+    stage: str | None = Field(None, pattern=IDENTIFIER)
 
 
 class RunEvent(Message):

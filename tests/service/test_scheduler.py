@@ -165,10 +165,12 @@ def test_a_shared_job_is_cancelled_only_when_no_live_run_needs_it_and_every_atta
     job = lease(sched).job
     (second,), _ = sched.submit(experiment(tmp_path, WAIT))
     assert sched.cancel(first).ok
-    assert sched.job_state(job.job_id).status == "leased" and job_cancellations(sched, job.job_id) == []
+    state = sched.job_state(job.job_id)
+    assert (state.status, state.run_id, state.stage) == ("leased", second, "wait")
+    assert job_cancellations(sched, job.job_id) == []
     assert sched.cancel(second).ok
     state = sched.job_state(job.job_id)
-    assert (state.status, state.attempt) == ("cancelled", 1)
+    assert (state.status, state.attempt, state.run_id) == ("cancelled", 1, None)
     # the lease named the first run, whose key the worker listens on although that run has ended
     assert job.run_id == first and job_cancellations(sched, job.job_id) == sorted([first, second])
     assert sched.job_state("j-nothing") is None

@@ -225,8 +225,16 @@ def test_a_job_that_another_live_run_shares_goes_on_when_the_run_that_started_it
     wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM attempts") == [("running",)], 30, what="the job to start")
     second = bus.client.submit(waiting).run_ids[0]
     assert db_rows(bus.artifacts, "SELECT COUNT(*), COUNT(DISTINCT comp_id) FROM run_stages") == [(2, 1)]
-    assert bus.client.cancel(first).ok
-    assert bus.client.wait([second], timeout_s=60)[second].status == "succeeded"
+    seen: list[Progress] = []
+    sub = bus.session.declare_subscriber(f"mail/run/{second}/progress/**",
+                                         lambda s: seen.append(Progress.decode(s.payload.to_bytes())))
+    try:
+        assert bus.client.cancel(first).ok
+        # its progress moves to the run that still shares it, for whoever watches that run
+        wait_for(lambda: any(p.stage == "wait" and p.run_id == second for p in seen), 15, what="progress under the second run")
+        assert bus.client.wait([second], timeout_s=60)[second].status == "succeeded"
+    finally:
+        sub.undeclare()
     assert bus.client.status(first).status == "cancelled"
     # the worker ran on: the first attempt finished it (before, it stopped and a second attempt began again)
     assert db_rows(bus.artifacts, "SELECT attempt, status FROM attempts") == [(1, "succeeded")]
