@@ -151,3 +151,17 @@ def test_rsi_episodes_start_at_a_demo_state_and_earn_the_imitation_reward(demo1p
         distance = np.linalg.norm(result.observation["particles"] - target, axis=1).mean()
         assert learner._reward(run, result) == pytest.approx(plain - 2.0 * distance)
         assert distance > 0.01
+
+
+def test_turned_copies_of_cloth_fold_demonstrations_pre_fill_the_buffer_too(tmp_path):
+    fold = default_task_config("cloth_fold", cloth={"resolution": 8})
+    demos = tmp_path / "demo1p"
+    episodes = EpisodesConfig(env=fold, episodes=2)
+    Demo1p(episodes).run(context(episodes, demos))
+    cfg = DMfDConfig(**{**TINY, "env": fold, "validation_episodes": 1}, env_steps=2, demo_turns=3)
+    metrics = DMfD(cfg).run(context(cfg, tmp_path / "dmfd", {"demo1p": [demos]}))
+    horizon = fold.horizon
+    assert 0 < metrics["turned_demo_episodes"] <= 6
+    assert metrics["demo_transitions"] == (2 + metrics["turned_demo_episodes"]) * horizon
+    with pytest.raises(ValueError, match="demo_turns: dry_cloth demonstrations cannot be turned"):
+        DMfDConfig(**{**TINY, "env": default_task_config("dry_cloth")}, demo_turns=1)

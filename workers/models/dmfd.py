@@ -31,6 +31,8 @@ Choices where the paper leaves room, each a config field:
   it (`workers.models.action_shift`), and the critics, which judge actions in the world, get
   the actor's actions moved back. The augmentation then no longer teaches the actor that a
   cloth seen a few pixels away calls for the same pick.
+- `demo_turns` (off by default): turned copies of each ClothFold demonstration also pre-fill the
+  buffer (`workers.sim.turn`), so the actor sees the same gesture at more of the cloth's turns.
 - `actor_polyak` (off by default): the policy validated and kept is a running average of the
   actor's weights. The actor itself moves far between validations (on DryCloth a 6-episode
   validation swung between 0.52 and 0.86 from one 500 updates to the next), so the checkpoint
@@ -91,6 +93,11 @@ class DMfDConfig(StageConfig):
         0.5, ge=0, le=1, description="share of every update's batch drawn from the demonstration transitions (the rest "
                                      "uniformly from the whole buffer): once exploration outnumbers a few hundred demo "
                                      "transitions, uniform batches have L_A imitate mostly the agent's own exploration")
+    demo_turns: int = Field(
+        0, ge=0, description="turned copies of each demonstration also pre-fill the buffer (`workers.sim.turn`; "
+                             "tasks whose scene looks the same all round: ClothFold), re-rendered, rewards kept")
+    demo_turn_deg: float = Field(20.0, gt=0, le=180, description="a turned copy's angle is uniform within +-this, "
+                                                                 "and keeps the cloth's turn in the variants' range")
     # networks
     actor: ActorConfig = ActorConfig()
     critic_encoder: EncoderConfig = EncoderConfig()
@@ -182,6 +189,15 @@ class DMfDConfig(StageConfig):
     def _shiftable_actions(self) -> DMfDConfig:
         if self.shift_actions:
             ActionShift(self.env.camera, self.env.action_bounds)  # raises what the camera cannot do
+        return self
+
+    @model_validator(mode="after")
+    def _turnable_demos(self) -> DMfDConfig:
+        if self.demo_turns and not self.env.turnable:
+            raise ValueError(f"demo_turns: {self.env.task} demonstrations cannot be turned (its scene fixes a "
+                             f"direction); leave demo_turns at 0")
+        if self.demo_turns and self.demos == "none":
+            raise ValueError("demo_turns: demos is none, there is nothing to turn")
         return self
 
     @property

@@ -11,7 +11,7 @@ Pick one task config by its ``task`` field (``cloth_fold``, ``dry_cloth``, ``thr
 from __future__ import annotations
 
 import json
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
@@ -131,6 +131,10 @@ class ClothConfig(_Frozen):
 
 
 class _TaskBase(_Frozen):
+    #: The scene looks the same from every direction about the vertical, so a logged episode
+    #: turned about it is an episode of a turned variant (`workers.sim.turn`).
+    turnable: ClassVar[bool] = False
+
     horizon: int = Field(3, ge=1, description="pick-and-place actions per episode (student 3, teacher 1)")
     physics: PhysicsConfig = PhysicsConfig()
     pickers: PickerConfig = PickerConfig()
@@ -147,6 +151,7 @@ class ClothFoldConfig(_TaskBase):
     """
 
     task: Literal["cloth_fold"] = "cloth_fold"
+    turnable: ClassVar[bool] = True
     cloth: ClothConfig = ClothConfig()
     action_bounds: Bounds = Bounds(low=(-0.5, -0.5, 0.0), high=(0.5, 0.5, 0.4))
     rotation_deg: float = Field(45.0, ge=0, description="variants rotate the cloth uniformly in ±this")

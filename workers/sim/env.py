@@ -101,6 +101,17 @@ class PickPlaceEnv(dm_env.Environment):
             self._renderer = None
 
     # ------------------------------------------------------------------ extras
+    def render_state(self, particles: np.ndarray, pickers: np.ndarray) -> np.ndarray:
+        """The camera's image of the cloth at rest at ``particles`` (N, 3), the pickers at
+        ``pickers`` (k, 3): a logged state drawn again, e.g. after moving it. The episode under
+        way, if any, is lost."""
+        if self._renderer is None:
+            raise ValueError("the env's camera has render: false")
+        self._needs_reset = True
+        self.physics.set_picker_positions(np.asarray(pickers, dtype=float))
+        self.physics.set_particles(particles)  # runs mj_forward, which places the pickers too
+        return self._renderer.render(self.physics)
+
     def _observation(self) -> collections.OrderedDict:
         obs = self.task.get_observation(self.physics)
         if self._renderer is not None:

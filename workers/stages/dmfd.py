@@ -24,6 +24,8 @@ from workers.context import StageContext
 from workers.models.dmfd import DMfDConfig, Learner
 from workers.models.predictor import pick_device
 from workers.plots import learning_curve
+from workers.sim import make_env
+from workers.sim.turn import turned_copies
 from workers.sim.vector_env import EnvResult, VectorEnv
 from workers.sim.variants import TaskVariant
 from workers.stages.base import Input, Stage
@@ -115,6 +117,12 @@ class DMfD(Stage):
         device = pick_device(c.device)
         seed = int(np.random.default_rng([self.seed, c.seed]).integers(2**31))
         demos = self._demos(ctx, np.random.default_rng([seed, 5]))
+        turned = []
+        if c.demo_turns:
+            with make_env(c.env, c.pickers, seed=self.seed) as env:
+                turned = turned_copies(demos, env, c.demo_turns, c.demo_turn_deg, np.random.default_rng([seed, 6]))
+            ctx.log(f"{len(turned)} turned copies of the {len(demos)} demonstrations")
+            demos = demos + turned
 
         with VectorEnv(c.env, c.pickers, c.num_envs, seed=self.seed) as venv, TrajectoryWriter(
             ctx.output_dir / TRAINING_FILE, task=c.env.task, source="dmfd",
@@ -135,7 +143,8 @@ class DMfD(Stage):
         policy.save(ctx.output_dir)
 
         metrics = {**learner.summary(final), "task": c.env.task, "pickers": c.pickers, "demos": c.demo_weights,
-                   "resumed_at_env_steps": resumed_at, "device": str(device)}
+                   "resumed_at_env_steps": resumed_at, "device": str(device),
+                   "turned_demo_episodes": len(turned)}
         best = learner.best
         learning_curve(
             {"validation (deterministic)": ([p["env_steps"] for p in learner.curve],
