@@ -179,20 +179,19 @@ class Orchestrator:
         _reply(query, self.scheduler.list_runs())
 
     def _on_run_status(self, query) -> None:
-        run_id = self.keys.last_chunk(str(query.key_expr))
-        status = self.scheduler.run_status(run_id)
-        if status is None:
-            _reply_err(query, f"no run {run_id}")
-        else:
-            _reply(query, status)
+        self._reply_lookup(query, "run", self.scheduler.run_status)
 
     def _on_job_state(self, query) -> None:
-        job_id = self.keys.last_chunk(str(query.key_expr))
-        state = self.scheduler.job_state(job_id)
-        if state is None:
-            _reply_err(query, f"no job {job_id}")
+        self._reply_lookup(query, "job", self.scheduler.job_state)
+
+    def _reply_lookup(self, query, what: str, lookup) -> None:
+        """Answer a query on ``.../<id>`` with ``lookup(id)``, or an error naming what is missing."""
+        name = self.keys.last_chunk(str(query.key_expr))
+        found = lookup(name)
+        if found is None:
+            _reply_err(query, f"no {what} {name}")
         else:
-            _reply(query, state)
+            _reply(query, found)
 
     def _on_cancel(self, query) -> None:
         _reply(query, self.scheduler.cancel(self.keys.last_chunk(str(query.key_expr))))

@@ -40,6 +40,15 @@ def two_stage(tmp_path, seconds_per_item: float = 0.0, items: int = 8, per_shard
         """)
 
 
+def waiting_experiment(tmp_path, seconds: float) -> str:
+    """One stage that waits ``seconds`` (reporting progress), unless it is cancelled first."""
+    return write_experiment(tmp_path, f"""
+        name: waiting
+        stages:
+          wait: {{kind: svctest_wait, max_seconds: {seconds}}}
+        """, "wait.yaml")
+
+
 def report(artifacts, run_id):
     return json.loads((artifacts / "runs" / run_id / "report.json").read_text())
 
@@ -177,11 +186,7 @@ def test_failing_stage_fails_the_run_with_the_workers_message(tmp_path, orchestr
 
 def test_cancel_stops_the_job_and_frees_the_worker(tmp_path, orchestrator, bus):
     bus.worker()
-    waiting = write_experiment(tmp_path, """
-        name: waiting
-        stages:
-          wait: {kind: svctest_wait, max_seconds: 60}
-        """, "wait.yaml")
+    waiting = waiting_experiment(tmp_path, 60)
     run_id = bus.client.submit(waiting).run_ids[0]
     wait_for(lambda: any(a[0] == "running" for a in db_rows(bus.artifacts, "SELECT status FROM attempts")), 30,
              what="the job to start")
@@ -199,11 +204,7 @@ def test_a_cancel_between_a_lease_and_the_workers_subscription_still_stops_the_j
     """A worker hears of a cancellation on its run's event key, which it subscribes to only once
     it holds the job: an event published in between reaches nobody. Here the whole gap is
     forced: the job is leased, the run cancelled, and only then does a worker run the job."""
-    waiting = write_experiment(tmp_path, """
-        name: waiting
-        stages:
-          wait: {kind: svctest_wait, max_seconds: 60}
-        """, "wait.yaml")
+    waiting = waiting_experiment(tmp_path, 60)
     run_id = bus.client.submit(waiting).run_ids[0]
     job, token = _lease_as_probe(bus, "svctest_wait")
     try:
@@ -216,11 +217,7 @@ def test_a_cancel_between_a_lease_and_the_workers_subscription_still_stops_the_j
 
 def test_a_job_that_another_live_run_shares_goes_on_when_the_run_that_started_it_is_cancelled(tmp_path, orchestrator, bus):
     bus.worker()
-    waiting = write_experiment(tmp_path, """
-        name: waiting
-        stages:
-          wait: {kind: svctest_wait, max_seconds: 3}
-        """, "wait.yaml")
+    waiting = waiting_experiment(tmp_path, 3)
     first = bus.client.submit(waiting).run_ids[0]
     wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM attempts") == [("running",)], 30, what="the job to start")
     second = bus.client.submit(waiting).run_ids[0]
@@ -243,11 +240,7 @@ def test_a_job_that_another_live_run_shares_goes_on_when_the_run_that_started_it
 def test_a_worker_taken_for_lost_stops_the_job_that_was_leased_again(tmp_path, orchestrator, bus):
     """The orchestrator leases a job again when its worker's token goes; should that worker still
     run it, its result would be dropped as stale. It asks for its job's state once subscribed."""
-    waiting = write_experiment(tmp_path, """
-        name: waiting
-        stages:
-          wait: {kind: svctest_wait, max_seconds: 60}
-        """, "wait.yaml")
+    waiting = waiting_experiment(tmp_path, 60)
     bus.client.submit(waiting)
     job, token = _lease_as_probe(bus, "svctest_wait")
     token.undeclare()
