@@ -54,6 +54,11 @@ def finish(sched, job, worker="w1", status="succeeded", metrics=None, error=""):
                                      metrics=metrics or {}, error=error))
 
 
+def job_cancellations(sched, job_id):
+    """The runs on whose event key a job's cancellation went out (a worker stops on it)."""
+    return sorted(e.run_id for e in sched.events if e.type == "job" and e.status == "cancelled" and e.job_id == job_id)
+
+
 def test_a_job_lost_more_often_than_its_retries_fails_the_run(sched, tmp_path):
     (run_id,), _ = sched.submit(experiment(tmp_path, PIPELINE))
     first = lease(sched, "w1").job
@@ -111,6 +116,7 @@ def test_a_failed_shard_fails_the_run_and_cancels_its_siblings(sched, tmp_path):
     status = sched.run_status(run_id)
     assert status.status == "failed" and "bad particle" in status.error and "shard 0" in status.error
     assert sched.db.one("SELECT status FROM jobs WHERE job_id=?", (b.job_id,))["status"] == "cancelled"
+    assert job_cancellations(sched, b.job_id) == [run_id]  # its worker stops on this
     assert [e.status for e in sched.events if e.type == "run"][-1] == "failed"
 
 
@@ -154,10 +160,6 @@ WAIT = """
     stages:
       wait: {kind: svctest_wait, max_seconds: 60}
     """
-
-
-def job_cancellations(sched, job_id):
-    return sorted(e.run_id for e in sched.events if e.type == "job" and e.status == "cancelled" and e.job_id == job_id)
 
 
 def test_a_shared_job_is_cancelled_only_when_no_live_run_needs_it_and_every_attached_run_hears_it(sched, tmp_path):
