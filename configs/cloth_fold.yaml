@@ -20,7 +20,9 @@ stages:
       iterations: 8          # the paper's 15,000 interactions in 8 CEM iterations, not 2 (docs/results.md: kept 0.51 vs 0.43)
       cost: {pick_weight: 1.0}   # else the first step picks in the air, where the model wrongly sees a fold (docs/results.md)
       verify_candidates: 32  # 20 demos: 0.623 with 32, 0.574 with the default 8
-  dmfd: {env_steps: 3000}
+  dmfd:
+    env_steps: 3000
+    demo_turns: 4          # 4 turned copies of each demo: policy 0.456 vs 0.387 over 3 seeds (docs/results.md)
   evaluate:
     inputs: {datasets: [teacher_demos, random_data, demo1p, convert]}
   deploy:
