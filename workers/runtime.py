@@ -37,7 +37,6 @@ from orchestrator.bus.messages import (
     LogLine,
     Progress,
     ResultReport,
-    RunEvent,
     WorkerInfo,
     json_safe,
 )
