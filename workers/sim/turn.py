@@ -19,17 +19,15 @@ import dataclasses
 import numpy as np
 
 from workers.sim.env import PickPlaceEnv
+from workers.sim.tasks.cloth import rotation_z
 from workers.trajlog import Episode
 
 
 def turn_points(points: np.ndarray, centre: np.ndarray, degrees: float) -> np.ndarray:
-    """Points (..., 3) turned by ``degrees`` about the vertical through ``centre`` (x, y)."""
-    a = np.deg2rad(degrees)
-    c, s = np.cos(a), np.sin(a)
-    p = np.array(points, dtype=np.float64)
-    x, y = p[..., 0] - centre[0], p[..., 1] - centre[1]
-    p[..., 0], p[..., 1] = centre[0] + c * x - s * y, centre[1] + s * x + c * y
-    return p
+    """Points (..., 3) turned by ``degrees`` about the vertical through ``centre`` (x, y), the
+    same turn the variants give the cloth."""
+    origin = np.array([centre[0], centre[1], 0.0])
+    return (np.asarray(points, dtype=np.float64) - origin) @ rotation_z(degrees).T + origin
 
 
 def turned_episode(episode: Episode, env: PickPlaceEnv, degrees: float) -> Episode | None:
