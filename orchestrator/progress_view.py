@@ -17,6 +17,8 @@ from orchestrator.bus.messages import BadMessage, LogLine, Progress as ProgressM
 from workers.stats import summary_text
 
 PERF_KEY = "normalized_performance"
+#: Shared jobs' messages remembered to print each once: far more than arrive between two copies.
+SEEN_MESSAGES = 1024
 
 
 class ProgressView:
@@ -36,7 +38,10 @@ class ProgressView:
             console=self.console,
             transient=False,
         )
-        self._tasks: dict[tuple[str, str, str], int] = {}
+        #: One bar per job (its updates reach every watched run that shares it), else per shard
+        self._tasks: dict[tuple[str, ...], int] = {}
+        #: Shared jobs' log lines and events already printed (each arrives once per watched run sharing it)
+        self._seen: dict[tuple, None] = {}
         self._lock = threading.Lock()
         self._subs: list[Any] = []
         self.many = len(run_ids) > 1
@@ -66,11 +71,12 @@ class ProgressView:
             p = ProgressMsg.decode(sample.payload.to_bytes())
         except BadMessage:
             return
-        key = (p.run_id, p.stage, p.shard)
+        key = (p.job_id,) if p.job_id else (p.run_id, p.stage, p.shard)
         extra = " ".join(f"{k}={v:.3g}" for k, v in list(p.metrics.items())[:4])
         with self._lock:
             if key not in self._tasks:
-                self._tasks[key] = self.bars.add_task("", total=p.total, label=self._label(*key), unit=p.unit, extra=extra)
+                label = self._label(p.run_id, p.stage, p.shard)
+                self._tasks[key] = self.bars.add_task("", total=p.total, label=label, unit=p.unit, extra=extra)
             self.bars.update(self._tasks[key], completed=p.done, total=p.total, unit=p.unit, extra=extra)
 
     def _on_event(self, sample) -> None:
@@ -78,7 +84,8 @@ class ProgressView:
             ev = RunEvent.decode(sample.payload.to_bytes())
         except BadMessage:
             return
-        if ev.type == "job" and ev.status in ("leased", "succeeded"):
+        if ev.type == "job" and (ev.status in ("leased", "succeeded")
+                                 or not self._first_copy((ev.job_id or "", ev.status, ev.message))):
             return
         what = ev.stage or "run"
         cached = " (cached)" if ev.cached and ev.status == "succeeded" else ""
@@ -87,10 +94,23 @@ class ProgressView:
         message = f": {ev.message}" if ev.message else ""
         self.console.log(f"{head}[bold]{what}[/bold] [{color}]{ev.status}[/{color}]{cached}{message}")
 
+    def _first_copy(self, key: tuple) -> bool:
+        """Whether this is the first copy seen of a message that every watched run sharing a job
+        gets (a log line, a job event)."""
+        with self._lock:
+            if key in self._seen:
+                return False
+            self._seen[key] = None
+            if len(self._seen) > SEEN_MESSAGES:
+                del self._seen[next(iter(self._seen))]
+            return True
+
     def _on_log(self, sample) -> None:
         try:
             line = LogLine.decode(sample.payload.to_bytes())
         except BadMessage:
+            return
+        if line.job_id and not self._first_copy((line.job_id, line.ts, line.message)):
             return
         self.console.log(f"[dim]{line.stage}[{line.shard}] {line.level}: {line.message}[/dim]")
 

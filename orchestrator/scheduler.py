@@ -24,8 +24,10 @@ from orchestrator.bus.messages import (
     InputRef,
     JobSpec,
     JobState,
+    JobTarget,
     LeaseReply,
     LeaseRequest,
+    MAX_JOB_TARGETS,
     ResultReport,
     RunEvent,
     RunList,
@@ -217,6 +219,9 @@ class Scheduler:
         )
         self._event(RunEvent(run_id=run_id, type="stage", stage=name, status="running", cached=cached,
                              message="shared with a computation already running" if cached else ""))
+        # A worker running one of its jobs asks again where its progress goes when it hears this.
+        for job in self.db.query("SELECT * FROM jobs WHERE comp_id=? AND status='leased'", (comp_id,)):
+            self._job_event(job, "shared", f"now also reports to {run_id}", attached="all")
         self._write_report(run_id)
 
     def _stage_done(self, run_id: str, name: str, artifact: str, metrics: dict[str, Any], cached: bool) -> None:
@@ -293,9 +298,10 @@ class Scheduler:
                 if req.code_versions.get(kind) != registry.code_version(kind):
                     mismatched.add(kind)
                     continue
-                run_stage = self._reporting_stage(job["comp_id"])
-                if run_stage is None:
+                live = self._live_stages(job["comp_id"], limit=1)
+                if not live:
                     continue
+                run_stage = live[0]
                 attempt = job["attempts"] + 1
                 now = time.time()
                 c.execute("UPDATE jobs SET status='leased', attempts=?, worker_id=?, slot=?, leased_at=? WHERE job_id=?",
@@ -462,17 +468,16 @@ class Scheduler:
         job = self.db.one("SELECT status, attempts, comp_id FROM jobs WHERE job_id=?", (job_id,))
         if job is None:
             return None
-        rs = self._reporting_stage(job["comp_id"])
-        return JobState(job_id=job_id, status=job["status"], attempt=job["attempts"],
-                        run_id=rs["run_id"] if rs else None, stage=rs["name"] if rs else None)
+        targets = [JobTarget(run_id=rs["run_id"], stage=rs["name"]) for rs in self._live_stages(job["comp_id"])]
+        return JobState(job_id=job_id, status=job["status"], attempt=job["attempts"], targets=targets[:MAX_JOB_TARGETS])
 
-    def _reporting_stage(self, comp_id: str) -> Any:
-        """The stage of the oldest live run attached to a computation: a lease names it, and its
-        keys carry the job's progress."""
-        return self.db.one(
+    def _live_stages(self, comp_id: str, limit: int = -1) -> list[Any]:
+        """The stages of the live runs attached to a computation, oldest run first: a lease names
+        the first, and the job's progress goes to every one."""
+        return self.db.query(
             "SELECT rs.run_id, rs.name FROM run_stages rs JOIN runs ON runs.run_id = rs.run_id"
-            " WHERE rs.comp_id=? AND rs.status='running' AND runs.status='running' ORDER BY runs.created LIMIT 1",
-            (comp_id,),
+            " WHERE rs.comp_id=? AND rs.status='running' AND runs.status='running' ORDER BY runs.created LIMIT ?",
+            (comp_id, limit),
         )
 
     def run_status(self, run_id: str) -> RunStatus | None:

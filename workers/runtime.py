@@ -264,22 +264,24 @@ class Worker:
 
     def _progress_publisher(self, watch: JobWatch, shard_label: str) -> Callable[..., None]:
         def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
-            run_id, stage = watch.target
-            msg = Progress(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
-                           done=done, total=total, unit=unit, metrics=metrics)
             # intermediate updates may be dropped under congestion; the final one may not
             final = total is not None and done >= total
-            self._session.put(self.keys.progress(run_id, stage, shard_label), msg.encode(),
-                              congestion_control=zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP)
+            congestion = zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP
+            ts = time.time()  # one update, whichever run it reaches
+            for run_id, stage in watch.targets:
+                msg = Progress(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
+                               job_id=watch.job_id, done=done, total=total, unit=unit, metrics=metrics, ts=ts)
+                self._session.put(self.keys.progress(run_id, stage, shard_label), msg.encode(), congestion_control=congestion)
 
         return publish
 
     def _log_publisher(self, watch: JobWatch, shard_label: str) -> Callable[[str, str], None]:
         def publish(level: str, message: str) -> None:
-            run_id, stage = watch.target
-            msg = LogLine(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
-                          level=level, message=message)
-            self._session.put(self.keys.log(run_id, stage), msg.encode())
+            ts = time.time()
+            for run_id, stage in watch.targets:
+                msg = LogLine(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
+                              job_id=watch.job_id, level=level, message=message, ts=ts)
+                self._session.put(self.keys.log(run_id, stage), msg.encode())
 
         return publish
 

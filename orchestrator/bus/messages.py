@@ -14,6 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 #: Generous upper bound on one message; an experiment bundle is a few kB.
 MAX_MESSAGE_BYTES = 8 * 1024 * 1024
+#: The most live runs one job reports to: a worker follows each one's events and publishes its
+#: progress to each, so a message naming more is refused rather than obeyed.
+MAX_JOB_TARGETS = 1024
 
 IDENTIFIER = r"^[A-Za-z0-9_.\-]{1,128}$"
 Identifier = Field(pattern=IDENTIFIER)
@@ -160,16 +163,22 @@ class RunList(Message):
     runs: list[RunStatus]
 
 
+class JobTarget(Message):
+    """A live run a job's progress and log lines go to, and the job's stage there."""
+
+    run_id: str = Identifier
+    stage: str = Identifier
+
+
 class JobState(Message):
-    """Where a job stands, and the live run whose keys its progress goes to (the oldest attached;
-    None when none is live). A job no longer leased to a worker's attempt (cancelled, or leased
-    again) is not that worker's to run."""
+    """Where a job stands, and every live run attached to its computation, oldest first: its
+    progress goes to each of them (none when no live run is left). A job no longer leased to a
+    worker's attempt (cancelled, or leased again) is not that worker's to run."""
 
     job_id: str = Identifier
     status: Literal["pending", "waiting", "leased", "succeeded", "failed", "cancelled"]
     attempt: int = Field(ge=0)
-    run_id: str | None = Field(None, pattern=IDENTIFIER)
-    stage: str | None = Field(None, pattern=IDENTIFIER)
+    targets: list[JobTarget] = Field(default_factory=list, max_length=MAX_JOB_TARGETS)
 
 
 class RunEvent(Message):
@@ -188,6 +197,8 @@ class Progress(Message):
     stage: str
     shard: str
     worker_id: str
+    #: The same update goes to every live run sharing the job; a view of several runs shows it once.
+    job_id: str | None = None
     done: float
     total: float | None = None
     unit: str = ""
@@ -200,6 +211,7 @@ class LogLine(Message):
     stage: str
     shard: str
     worker_id: str
+    job_id: str | None = None
     level: str = "info"
     message: str
     ts: float = Field(default_factory=time.time)

@@ -54,9 +54,10 @@ def finish(sched, job, worker="w1", status="succeeded", metrics=None, error=""):
                                      metrics=metrics or {}, error=error))
 
 
-def job_cancellations(sched, job_id):
-    """The runs on whose event key a job's cancellation went out (a worker stops on it)."""
-    return sorted(e.run_id for e in sched.events if e.type == "job" and e.status == "cancelled" and e.job_id == job_id)
+def job_events(sched, job_id, status):
+    """The runs on whose event key a job's event of ``status`` went out (a worker stops on
+    ``cancelled``, and asks again where it reports on ``shared``)."""
+    return sorted(e.run_id for e in sched.events if e.type == "job" and e.status == status and e.job_id == job_id)
 
 
 def test_a_job_lost_more_often_than_its_retries_fails_the_run(sched, tmp_path):
@@ -116,7 +117,7 @@ def test_a_failed_shard_fails_the_run_and_cancels_its_siblings(sched, tmp_path):
     status = sched.run_status(run_id)
     assert status.status == "failed" and "bad particle" in status.error and "shard 0" in status.error
     assert sched.db.one("SELECT status FROM jobs WHERE job_id=?", (b.job_id,))["status"] == "cancelled"
-    assert job_cancellations(sched, b.job_id) == [run_id]  # its worker stops on this
+    assert job_events(sched, b.job_id, "cancelled") == [run_id]  # its worker stops on this
     assert [e.status for e in sched.events if e.type == "run"][-1] == "failed"
 
 
@@ -165,14 +166,18 @@ WAIT = """
 def test_a_shared_job_is_cancelled_only_when_no_live_run_needs_it_and_every_attached_run_hears_it(sched, tmp_path):
     (first,), _ = sched.submit(experiment(tmp_path, WAIT))
     job = lease(sched).job
+    assert [(t.run_id, t.stage) for t in sched.job_state(job.job_id).targets] == [(first, "wait")]
     (second,), _ = sched.submit(experiment(tmp_path, WAIT))
+    # the worker hears on the first run's key that a second run shares the job, and asks where it reports
+    assert job_events(sched, job.job_id, "shared") == sorted([first, second])
+    assert [(t.run_id, t.stage) for t in sched.job_state(job.job_id).targets] == [(first, "wait"), (second, "wait")]
     assert sched.cancel(first).ok
     state = sched.job_state(job.job_id)
-    assert (state.status, state.run_id, state.stage) == ("leased", second, "wait")
-    assert job_cancellations(sched, job.job_id) == []
+    assert (state.status, [t.run_id for t in state.targets]) == ("leased", [second])
+    assert job_events(sched, job.job_id, "cancelled") == []
     assert sched.cancel(second).ok
     state = sched.job_state(job.job_id)
-    assert (state.status, state.attempt, state.run_id) == ("cancelled", 1, None)
+    assert (state.status, state.attempt, state.targets) == ("cancelled", 1, [])
     # the lease named the first run, whose key the worker listens on although that run has ended
-    assert job.run_id == first and job_cancellations(sched, job.job_id) == sorted([first, second])
+    assert job.run_id == first and job_events(sched, job.job_id, "cancelled") == sorted([first, second])
     assert sched.job_state("j-nothing") is None

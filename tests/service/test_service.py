@@ -215,26 +215,36 @@ def test_a_cancel_between_a_lease_and_the_workers_subscription_still_stops_the_j
         token.undeclare()
 
 
-def test_a_job_that_another_live_run_shares_goes_on_when_the_run_that_started_it_is_cancelled(tmp_path, orchestrator, bus):
+def test_a_shared_jobs_progress_reaches_every_live_run_and_the_job_goes_on_when_its_first_run_is_cancelled(
+        tmp_path, orchestrator, bus):
     bus.worker()
-    waiting = waiting_experiment(tmp_path, 3)
+    waiting = waiting_experiment(tmp_path, 4)
     first = bus.client.submit(waiting).run_ids[0]
     wait_for(lambda: db_rows(bus.artifacts, "SELECT status FROM attempts") == [("running",)], 30, what="the job to start")
+    under_first: list[Progress] = []
+    under_second: list[Progress] = []
+    subs = [bus.session.declare_subscriber(f"mail/run/{first}/progress/**",
+                                           lambda s: under_first.append(Progress.decode(s.payload.to_bytes())))]
     second = bus.client.submit(waiting).run_ids[0]
-    assert db_rows(bus.artifacts, "SELECT COUNT(*), COUNT(DISTINCT comp_id) FROM run_stages") == [(2, 1)]
-    seen: list[Progress] = []
-    sub = bus.session.declare_subscriber(f"mail/run/{second}/progress/**",
-                                         lambda s: seen.append(Progress.decode(s.payload.to_bytes())))
+    subs.append(bus.session.declare_subscriber(f"mail/run/{second}/progress/**",
+                                               lambda s: under_second.append(Progress.decode(s.payload.to_bytes()))))
     try:
+        assert db_rows(bus.artifacts, "SELECT COUNT(*), COUNT(DISTINCT comp_id) FROM run_stages") == [(2, 1)]
+        # whoever watches the second run sees the job it shares while the first run still lives
+        wait_for(lambda: any(p.run_id == second and p.stage == "wait" for p in under_second), 15,
+                 what="progress under the second run")
+        job_ids = {p.job_id for p in under_first + under_second}
         assert bus.client.cancel(first).ok
-        # its progress moves to the run that still shares it, for whoever watches that run
-        wait_for(lambda: any(p.stage == "wait" and p.run_id == second for p in seen), 15, what="progress under the second run")
         assert bus.client.wait([second], timeout_s=60)[second].status == "succeeded"
     finally:
-        sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
     assert bus.client.status(first).status == "cancelled"
     # the worker ran on: the first attempt finished it (before, it stopped and a second attempt began again)
     assert db_rows(bus.artifacts, "SELECT attempt, status FROM attempts") == [(1, "succeeded")]
+    # one job behind both runs' updates; once the first run ended, its last ones went to the second only
+    assert len(job_ids) == 1 and None not in job_ids
+    assert any(p.done >= p.total for p in under_second) and not any(p.done >= p.total for p in under_first)
 
 
 def test_a_worker_taken_for_lost_stops_the_job_that_was_leased_again(tmp_path, orchestrator, bus):
