@@ -97,6 +97,11 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--json", action="store_true")
             artifacts(sp)
 
+    sp = sub.add_parser("workers", help="the workers on the bus and what each runs now")
+    bus(sp)
+    sp.add_argument("--watch", action="store_true", help="keep the table up to date until interrupted")
+    sp.add_argument("--interval", type=float, default=1.0, metavar="SECONDS", help="refresh period of --watch")
+
     sp = sub.add_parser("validate", help="check an experiment file and print the resolved config")
     experiment(sp, selection=False)
     sp.add_argument("--quiet", action="store_true", help="only the verdict")
@@ -149,7 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from orchestrator.store.artifacts import ArtifactError
     from orchestrator.store.state import StateError
 
-    setup_logging(args.log_level or ("WARNING" if args.command in ("run", "validate", "schema", "replay", "status", "report") else None))
+    setup_logging(args.log_level or ("WARNING" if args.command in ("run", "validate", "schema", "replay", "status", "report", "workers") else None))
     console = Console(stderr=True)
     try:
         return COMMANDS[args.command](args, console)
@@ -326,6 +331,29 @@ def cmd_cancel(args, console: Console) -> int:
     return 0 if ack.ok else EXIT_FAILED
 
 
+def cmd_workers(args, console: Console) -> int:
+    import threading
+
+    from orchestrator.progress_view import stdout_console
+    from orchestrator.worker_view import watch_workers, workers_table
+
+    if args.interval <= 0:
+        raise UsageError(f"--interval must be positive, got {args.interval}")
+    session, client = _client(args)
+    try:
+        if args.watch:
+            watch_workers(client, stdout_console(), args.interval, threading.Event())
+        else:
+            infos = client.workers()
+            if infos:
+                stdout_console().print(workers_table(infos))
+            else:
+                console.print("no worker answered")
+        return 0
+    finally:
+        session.close()
+
+
 def cmd_validate(args, console: Console) -> int:
     from orchestrator.config import dump_resolved
     from orchestrator.plan import make_plan
@@ -412,7 +440,7 @@ def cmd_report(args, console: Console) -> int:
 
 COMMANDS = {
     "run": cmd_run, "serve": cmd_serve, "worker": cmd_worker, "submit": cmd_submit, "status": cmd_status,
-    "watch": cmd_watch, "cancel": cmd_cancel, "validate": cmd_validate, "schema": cmd_schema,
+    "watch": cmd_watch, "cancel": cmd_cancel, "workers": cmd_workers, "validate": cmd_validate, "schema": cmd_schema,
     "replay": cmd_replay, "report": cmd_report,
 }
 

@@ -1,4 +1,5 @@
-"""Talking to a running orchestrator: submit, status, cancel, and waiting on runs.
+"""Talking to a running orchestrator: submit, status, cancel, and waiting on runs; and asking the
+workers on the bus what they run.
 
 The experiment file and everything it `extends` travel with the submission, so an orchestrator
 on another host needs no copy of the configs directory.
@@ -11,6 +12,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import zenoh
+
 from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import (
     Ack,
@@ -21,6 +24,7 @@ from orchestrator.bus.messages import (
     RunStatus,
     SubmitReply,
     SubmitRequest,
+    WorkerInfo,
 )
 from orchestrator.bus.session import OrchestratorUnreachable
 from orchestrator.config import collect_sources
@@ -64,6 +68,21 @@ class Client:
 
     def cancel(self, run_id: str) -> Ack:
         return self._ask(self.keys.cancel(run_id), Ack)
+
+    def workers(self, timeout_s: float = 2.0) -> list[WorkerInfo]:
+        """Every worker on the bus that answers within ``timeout_s``, by id: who it is and what
+        it runs now. Workers answer for themselves, so this needs no orchestrator; an answer that
+        does not validate is left out."""
+        infos = {}
+        for rep in self.session.get(self.keys.workers_info, target=zenoh.QueryTarget.ALL, timeout=timeout_s):
+            if rep.ok is None:
+                continue
+            try:
+                info = WorkerInfo.decode(rep.ok.payload.to_bytes())
+            except BadMessage:
+                continue
+            infos[info.worker_id] = info
+        return [infos[w] for w in sorted(infos)]
 
     def wait(self, run_ids: Sequence[str], timeout_s: float | None = None,
              on_event: Callable[[RunEvent], None] | None = None, poll_s: float = 2.0) -> dict[str, RunStatus]:

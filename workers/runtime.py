@@ -20,6 +20,7 @@ import time
 import traceback
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -38,6 +39,7 @@ from orchestrator.bus.messages import (
     Progress,
     ResultReport,
     WorkerInfo,
+    WorkerJob,
     json_safe,
 )
 from orchestrator.bus.session import DEFAULT_ENDPOINT, ConnectStopped, open_session, undeclare_all
@@ -96,7 +98,7 @@ class Worker:
         self._entities: list[Any] = []
         self._threads: list[threading.Thread] = []
         self._warned: set[str] = set()
-        self._running: dict[str, threading.Event] = {}
+        self._running: dict[str, _Running] = {}
         self.jobs_done = 0
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -106,15 +108,15 @@ class Worker:
         log.info("worker %s connecting to %s (waiting up to %.0f s)", self.worker_id, ", ".join(s.connect), s.connect_wait_s)
         self._session = open_session(s.mode, connect=s.connect, config_file=s.zenoh_config, wait_s=s.connect_wait_s,
                                      stop=self.stop_event)
-        info = WorkerInfo(worker_id=self.worker_id, host=socket.gethostname(), pid=os.getpid(),
-                          version=orchestrator.__version__, kinds=self.kinds, code_versions=self.code_versions,
-                          slots=s.slots, started=time.time())
+        self._identity = WorkerInfo(worker_id=self.worker_id, host=socket.gethostname(), pid=os.getpid(),
+                                    version=orchestrator.__version__, kinds=self.kinds,
+                                    code_versions=self.code_versions, slots=s.slots, started=time.time())
 
         info_key = self.keys.worker_info(self.worker_id)
 
         def on_info(query):
             try:  # answer on our own key: replies to a wildcard query are consolidated by key
-                query.reply(info_key, info.encode())
+                query.reply(info_key, self.info().encode())
             finally:
                 query.drop()
 
@@ -133,14 +135,19 @@ class Worker:
         """Running jobs are stopped and handed back (reported cancelled: the orchestrator leases
         them again), so a worker shut down mid-job costs one attempt, not a hang."""
         self.stop_event.set()
-        for cancelled in list(self._running.values()):
-            cancelled.set()
+        for running in list(self._running.values()):
+            running.watch.cancelled.set()
         for t in self._threads:
             t.join(timeout=timeout)
         undeclare_all(self._entities)
         if self._session is not None:
             self._session.close()
             self._session = None
+
+    def info(self) -> WorkerInfo:
+        """Who this worker is, and what it runs now (`mail-lfd workers`)."""
+        jobs = [r.describe() for r in list(self._running.values())]
+        return self._identity.model_copy(update={"jobs": jobs, "jobs_done": self.jobs_done})
 
     def __enter__(self) -> Worker:
         return self.start()
@@ -202,14 +209,15 @@ class Worker:
         shard_label = "merge" if job.role == "merge" else ("all" if job.shard is None else f"{job.shard.index:05d}")
         ask = functools.partial(self._ask, timeout=self.settings.lease_timeout_s)
         with JobWatch(self._session, self.keys, job, ask) as watch:
-            self._run_watched(job, watch, shard_label)
+            self._run_watched(_Running(job, watch, shard_label))
 
-    def _run_watched(self, job: JobSpec, watch: JobWatch, shard_label: str) -> None:
-        self._running[job.job_id] = watch.cancelled
+    def _run_watched(self, running: _Running) -> None:
+        job = running.job
+        self._running[job.job_id] = running
         store = self._store(job)
         staging = None
         try:
-            ctx, stage = self._context(job, store, watch, shard_label)
+            ctx, stage = self._context(job, store, running)
             staging = ctx.output_dir
             ctx.progress(0, None, force=True)
             metrics = stage.merge(ctx) if job.role == "merge" else stage.run(ctx)
@@ -229,7 +237,7 @@ class Worker:
             log.info("job %s cancelled: %s", job.job_id, e)
             result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id, status="cancelled")
         except Exception as e:
-            log.error("job %s (%s %s) failed: %s: %s", job.job_id, job.stage, shard_label, type(e).__name__, e)
+            log.error("job %s (%s %s) failed: %s: %s", job.job_id, job.stage, running.shard, type(e).__name__, e)
             result = ResultReport(job_id=job.job_id, attempt=job.attempt, worker_id=self.worker_id, status="failed",
                                   error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-8000:])
         finally:
@@ -239,7 +247,8 @@ class Worker:
         self._report(result)
         self.jobs_done += 1
 
-    def _context(self, job: JobSpec, store: ArtifactStore, watch: JobWatch, shard_label: str):
+    def _context(self, job: JobSpec, store: ArtifactStore, running: _Running):
+        watch = running.watch
         stage_cls = registry.get(job.kind)
         config = stage_cls.Config.model_validate(job.config)
         stage = stage_cls(config, seed=job.seed)
@@ -250,8 +259,8 @@ class Worker:
             config=config, seed=job.seed, run_id=job.run_id, stage=job.stage, job_id=job.job_id, output_dir=staging,
             inputs=inputs, input_metrics=input_metrics,
             shard=Shard(job.shard.index, job.shard.count, job.shard.params) if job.shard else None,
-            publish_progress=self._progress_publisher(watch, shard_label),
-            publish_log=self._log_publisher(watch, shard_label),
+            publish_progress=self._progress_publisher(running),
+            publish_log=self._log_publisher(watch, running.shard),
             cancelled=watch.cancelled, min_progress_interval_s=self.settings.progress_interval_s,
             save_checkpoint=lambda data: store.write_file(checkpoint_key(job.output), CHECKPOINT_FILE, data),
             load_checkpoint=lambda: store.read_file(checkpoint_key(job.output), CHECKPOINT_FILE),
@@ -262,8 +271,11 @@ class Worker:
             return MergeContext(**common, shard_dirs=dirs, shard_metrics=metrics), stage
         return StageContext(**common), stage
 
-    def _progress_publisher(self, watch: JobWatch, shard_label: str) -> Callable[..., None]:
+    def _progress_publisher(self, running: _Running) -> Callable[..., None]:
+        watch, shard_label = running.watch, running.shard
+
         def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
+            running.done, running.total, running.unit = done, total, unit
             # intermediate updates may be dropped under congestion; the final one may not
             final = total is not None and done >= total
             congestion = zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP
@@ -323,3 +335,23 @@ def worker_main(settings_json: str, prepare: Callable[[], None] | None = None, l
                 pass
     except ConnectStopped as e:
         log.info("worker %s %s", worker.worker_id, e)
+
+
+@dataclass
+class _Running:
+    """A job this worker runs now, with its last progress (for `info`)."""
+
+    job: JobSpec
+    watch: JobWatch
+    shard: str
+    started: float = field(default_factory=time.time)
+    done: float = 0.0
+    total: float | None = None
+    unit: str = ""
+
+    def describe(self) -> WorkerJob:
+        targets = self.watch.targets
+        run_id, stage = targets[0]
+        return WorkerJob(job_id=self.job.job_id, kind=self.job.kind, attempt=self.job.attempt, run_id=run_id,
+                         stage=stage, shard=self.shard, runs=len(targets), started=self.started, done=self.done,
+                         total=self.total, unit=self.unit)

@@ -49,6 +49,22 @@ class Message(BaseModel):
             raise BadMessage(f"{cls.__name__}: {where}: {first['msg']} ({e.error_count()} error(s))") from None
 
 
+class WorkerJob(Message):
+    """A job a worker runs now, and how far it got (its last progress update)."""
+
+    job_id: str = Identifier
+    kind: str
+    attempt: int = Field(ge=1)
+    run_id: str = Identifier
+    stage: str = Identifier
+    shard: str
+    runs: int = Field(1, ge=1, description="live runs its progress goes to (the first is run_id)")
+    started: float
+    done: float = 0.0
+    total: float | None = None
+    unit: str = ""
+
+
 class WorkerInfo(Message):
     worker_id: str = Identifier
     host: str
@@ -58,6 +74,8 @@ class WorkerInfo(Message):
     code_versions: dict[str, str]
     slots: int = Field(ge=1)
     started: float
+    jobs: list[WorkerJob] = []
+    jobs_done: int = Field(0, ge=0)
 
 
 class LeaseRequest(Message):

@@ -16,6 +16,7 @@ import zenoh
 from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import Ack, LeaseReply, LeaseRequest, LogLine, Progress, SubmitReply, WorkerInfo
 from orchestrator.bus.session import open_session
+from orchestrator.cli import main
 from orchestrator.client import Client
 from workers.runtime import Worker, WorkerSettings
 from workers.stages import registry
@@ -245,6 +246,25 @@ def test_a_shared_jobs_progress_reaches_every_live_run_and_the_job_goes_on_when_
     # one job behind both runs' updates; once the first run ended, its last ones went to the second only
     assert len(job_ids) == 1 and None not in job_ids
     assert any(p.done >= p.total for p in under_second) and not any(p.done >= p.total for p in under_first)
+
+
+def test_the_workers_on_the_bus_say_what_they_run_and_how_far_it_got(tmp_path, orchestrator, bus, capsys):
+    bus.worker(worker_id="w-watched")
+    run_id = bus.client.submit(waiting_experiment(tmp_path, 60)).run_ids[0]
+
+    def running_job():
+        jobs = [j for info in bus.client.workers() for j in info.jobs]
+        return jobs[0] if jobs and jobs[0].done > 0 else None
+
+    job = wait_for(running_job, 30, what="the worker to report its job's progress")
+    assert (job.run_id, job.stage, job.kind, job.shard, job.attempt, job.runs) == (run_id, "wait", "svctest_wait", "all", 1, 1)
+    assert job.total == 60 and job.unit == "s" and 0 < job.done < 60
+    assert main(["workers", "--connect", bus.endpoint]) == 0
+    table = capsys.readouterr().out
+    assert "w-watched" in table and f"{run_id} wait (svctest_wait)" in table
+    assert bus.client.cancel(run_id).ok
+    (info,) = wait_for(lambda: [i for i in bus.client.workers() if i.jobs_done == 1], 15, what="the job to end")
+    assert info.worker_id == "w-watched" and info.jobs == [] and info.slots == 1
 
 
 def test_a_worker_taken_for_lost_stops_the_job_that_was_leased_again(tmp_path, orchestrator, bus):
