@@ -30,12 +30,15 @@ from workers.sim.vector_env import VectorEnv  # noqa: E402
 
 
 class _Quiet:
-    """Progress and checkpoints go nowhere: only the loop's own cost is timed."""
+    """Progress and checkpoints go nowhere, and nothing cancels: only the loop's own cost is timed."""
 
     def progress(self, *args, **kwargs) -> None:
         pass
 
     def save_checkpoint(self, data: bytes) -> None:
+        pass
+
+    def check_cancelled(self) -> None:
         pass
 
 
