@@ -158,6 +158,13 @@ class ClothFoldConfig(_TaskBase):
     translation: float = Field(0.0, ge=0, description="m, variants shift the cloth uniformly in ±this on x and y")
     fixed_half_penalty: float = Field(1.2, ge=0, description="weight on the fixed half moving (the paper: 1.2)")
     place_height: float = Field(0.01, ge=0, description="m, the scripts place corners this high")
+    one_picker_place_raise: float = Field(
+        0.06,
+        ge=0,
+        description="m above place_height where the one-picker script lets go: the carried cloth settles onto its "
+        "mirror instead of being pushed into it (one picker, middle first then the corners, 40 variants: 0.569 at "
+        "2 cm, 0.598 at 6 cm, 0.540 at 10 cm)",
+    )
     pickers: PickerConfig = Field(
         PickerConfig(speed=2.0, lift_height=0.075),
         description="fast carries (2 m/s, 7.5 cm over the cloth) fold as well as 0.3 m/s did once the cloth has drag",
