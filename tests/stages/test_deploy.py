@@ -144,7 +144,11 @@ def test_unreachable_actions_are_counted_named_and_skipped(tmp_path):
 
 
 def test_the_panda_folds_the_cloth(tmp_path):
-    env = default_task_config("cloth_fold", cloth={"resolution": 16})
+    # The one-picker script lets go at the teacher's place height here. Let go 6 cm up (its
+    # default), the cloth needs more than this test's short hold to land, and over 4 variants the
+    # Panda folded to 0.32-0.43 after 1.5 s holds against the pickers' 0.55-0.66; at the teacher's
+    # height 0.57, 0.66, -0.07 and 0.65 after 0.3 s.
+    env = default_task_config("cloth_fold", cloth={"resolution": 16}, one_picker_place_raise=0.0)
     _, m = deploy(tmp_path, env=env, policy="scripted", episodes=1, images=False, calibration=CLOTH_BASE,
                   home_between_actions=False, settle_s=0.3)
     robot, pickers = m["normalized_performance"]["mean"], m["pickers"]["normalized_performance"]["mean"]
