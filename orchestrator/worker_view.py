@@ -44,7 +44,13 @@ def duration(seconds: float) -> str:
 
 
 def watch_workers(client: Client, console: Console, interval_s: float, stop: threading.Event) -> None:
-    """Refresh the table every ``interval_s`` until ``stop`` is set (Ctrl-C in the command)."""
+    """Refresh the table every ``interval_s`` until ``stop`` is set (Ctrl-C in the command); on
+    something that is not a terminal (a pipe, a file) each refresh is printed below the last."""
+    if not console.is_terminal:
+        console.print(workers_table(client.workers()))
+        while not stop.wait(interval_s):
+            console.print(workers_table(client.workers()))
+        return
     with Live(workers_table(client.workers()), console=console, auto_refresh=False) as live:
         while not stop.wait(interval_s):
             live.update(workers_table(client.workers()), refresh=True)

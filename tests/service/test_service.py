@@ -3,8 +3,10 @@ zenoh bus, SQLite state, and artifacts on disk."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import signal
 import textwrap
 import threading
@@ -12,12 +14,14 @@ import time
 
 import pytest
 import zenoh
+from rich.console import Console
 
 from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import Ack, LeaseReply, LeaseRequest, LogLine, Progress, SubmitReply, WorkerInfo
 from orchestrator.bus.session import open_session
 from orchestrator.cli import main
 from orchestrator.client import Client
+from orchestrator.worker_view import watch_workers
 from workers.runtime import Worker, WorkerSettings
 from workers.stages import registry
 
@@ -262,6 +266,18 @@ def test_the_workers_on_the_bus_say_what_they_run_and_how_far_it_got(tmp_path, o
     assert main(["workers", "--connect", bus.endpoint]) == 0
     table = capsys.readouterr().out
     assert "w-watched" in table and f"{run_id} wait (svctest_wait)" in table
+    # --watch redraws the table in a terminal, and prints each refresh below the last into a file,
+    # until stopped, with the job's progress moving on
+    for terminal in (True, False):
+        screen, stop = io.StringIO(), threading.Event()
+        console = Console(file=screen, width=200, force_terminal=terminal)
+        watching = threading.Thread(target=watch_workers, args=(bus.client, console, 0.2, stop))
+        watching.start()
+        wait_for(lambda: len(set(re.findall(r"wait \(svctest_wait\): ([0-9]+)/60 s", screen.getvalue()))) >= 2, 15,
+                 what="two different progress readings on the watched table")
+        stop.set()
+        watching.join(10)
+        assert not watching.is_alive()
     assert bus.client.cancel(run_id).ok
     (info,) = wait_for(lambda: [i for i in bus.client.workers() if i.jobs_done == 1], 15, what="the job to end")
     assert info.worker_id == "w-watched" and info.jobs == [] and info.slots == 1

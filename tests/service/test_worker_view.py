@@ -32,3 +32,4 @@ def test_the_table_shows_busy_and_idle_workers():
     assert "2 workers on the bus" in text
     busy, idle = (next(line for line in text.splitlines() if w in line) for w in ("w-busy", "w-idle"))
     assert "1/2" in busy and "r-1 dmfd (dmfd): 750/3000" in busy and "idle" in idle and "0/1" in idle
+
