@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import threading
 import time
 
@@ -46,11 +48,12 @@ def duration(seconds: float) -> str:
 def watch_workers(client: Client, console: Console, interval_s: float, stop: threading.Event) -> None:
     """Refresh the table every ``interval_s`` until ``stop`` is set (Ctrl-C in the command); on
     something that is not a terminal (a pipe, a file) each refresh is printed below the last."""
-    if not console.is_terminal:
-        console.print(workers_table(client.workers()))
+    with contextlib.ExitStack() as stack:
+        if console.is_terminal:
+            live = stack.enter_context(Live(console=console, auto_refresh=False))
+            show = functools.partial(live.update, refresh=True)
+        else:
+            show = console.print
+        show(workers_table(client.workers()))
         while not stop.wait(interval_s):
-            console.print(workers_table(client.workers()))
-        return
-    with Live(workers_table(client.workers()), console=console, auto_refresh=False) as live:
-        while not stop.wait(interval_s):
-            live.update(workers_table(client.workers()), refresh=True)
+            show(workers_table(client.workers()))

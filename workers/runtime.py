@@ -217,7 +217,7 @@ class Worker:
         store = self._store(job)
         staging = None
         try:
-            ctx, stage = self._context(job, store, running)
+            ctx, stage = self._context(store, running)
             staging = ctx.output_dir
             ctx.progress(0, None, force=True)
             metrics = stage.merge(ctx) if job.role == "merge" else stage.run(ctx)
@@ -247,8 +247,8 @@ class Worker:
         self._report(result)
         self.jobs_done += 1
 
-    def _context(self, job: JobSpec, store: ArtifactStore, running: _Running):
-        watch = running.watch
+    def _context(self, store: ArtifactStore, running: _Running):
+        job, watch = running.job, running.watch
         stage_cls = registry.get(job.kind)
         config = stage_cls.Config.model_validate(job.config)
         stage = stage_cls(config, seed=job.seed)
@@ -260,7 +260,7 @@ class Worker:
             inputs=inputs, input_metrics=input_metrics,
             shard=Shard(job.shard.index, job.shard.count, job.shard.params) if job.shard else None,
             publish_progress=self._progress_publisher(running),
-            publish_log=self._log_publisher(watch, running.shard),
+            publish_log=self._log_publisher(running),
             cancelled=watch.cancelled, min_progress_interval_s=self.settings.progress_interval_s,
             save_checkpoint=lambda data: store.write_file(checkpoint_key(job.output), CHECKPOINT_FILE, data),
             load_checkpoint=lambda: store.read_file(checkpoint_key(job.output), CHECKPOINT_FILE),
@@ -287,7 +287,9 @@ class Worker:
 
         return publish
 
-    def _log_publisher(self, watch: JobWatch, shard_label: str) -> Callable[[str, str], None]:
+    def _log_publisher(self, running: _Running) -> Callable[[str, str], None]:
+        watch, shard_label = running.watch, running.shard
+
         def publish(level: str, message: str) -> None:
             ts = time.time()
             for run_id, stage in watch.targets:
