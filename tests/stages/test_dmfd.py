@@ -105,6 +105,35 @@ def test_a_resumed_job_continues_the_same_run(demo1p, tmp_path):
     assert min(e.index for e in logged) >= 4  # episodes since the restart only
 
 
+def test_a_job_stopped_while_pretraining_goes_on_from_there_and_ends_as_if_never_stopped(demo1p, tmp_path):
+    """Pretraining (2,000 updates in the ThreeBoxes files) takes minutes and no env step: it shows
+    its own progress, and a job that dies in it resumes from its last pretraining checkpoint."""
+    cfg = DMfDConfig(**TINY, env_steps=8, pretrain_updates=10, pretrain_checkpoint_every=4, checkpoint_every=100,
+                     validate_every=8, num_envs=2)
+    saved: list[bytes] = []
+    progress: list[tuple[float, float | None, str]] = []
+    ctx = context(cfg, tmp_path / "first", {"demo1p": [demo1p]}, checkpoints=saved)
+    ctx.publish_progress = lambda done, total, unit, metrics: progress.append((done, total, unit))
+    ctx.min_progress_interval_s = 0.0
+    first = DMfD(cfg).run(ctx)
+    assert [(d, t) for d, t, u in progress if u == "pretraining updates"] == [(i, 10) for i in range(1, 11)]
+    assert {u for _, _, u in progress[10:]} == {"env steps"}
+    assert len(saved) == 2  # after 4 and 8 of the 10 pretraining updates; none in 8 env steps at checkpoint_every 100
+
+    with VectorEnv(BOXES, 1, num_envs=1) as venv:
+        learner = Learner(cfg, read_demos(demo1p, "demo1p", cfg), venv.spec.key_point_ids, 12, seed=0,
+                          device=torch.device("cpu"))
+        learner.restore(saved[0])
+    assert (learner.pretrain_done, learner.agent.updates, learner.env_steps, learner.curve) == (4, 4, 0, [])
+
+    second = DMfD(cfg).run(context(cfg, tmp_path / "second", {"demo1p": [demo1p]}, resume=saved[0]))
+    assert (second["resumed_at_updates"], second["resumed_at_env_steps"]) == (4, 0)
+    assert second["updates"] == first["updates"] == 10 + 2 * 2
+    assert second["learning_curve"] == first["learning_curve"]
+    assert second["training_episodes"] == first["training_episodes"]
+    assert second["normalized_performance"] == first["normalized_performance"]
+
+
 def test_short_training_on_three_boxes_beats_the_untrained_policy(demo1p, tmp_path):
     """Learning from the demonstrations: validated on the demos' own variants (0..5), where an
     image policy can imitate them within seconds of CPU."""

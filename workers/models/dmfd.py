@@ -140,6 +140,9 @@ class DMfDConfig(StageConfig):
     update_every: int = Field(50, ge=1, description="env steps between blocks of updates")
     updates_per_block: int = Field(50, ge=0, description="updates per block (the reference: 50 every 50 steps)")
     pretrain_updates: int = Field(0, ge=0, description="updates on the pre-filled buffer before the first env step")
+    pretrain_checkpoint_every: int = Field(
+        500, ge=1, description="pretraining updates between checkpoints: 2,000 of them take minutes on a CPU, and a "
+                               "restarted job goes on from the last one instead of pretraining again")
     rsi_probability: float = Field(0.0, ge=0, le=1, description="RSI-IR: chance an episode starts at a demo state")
     imitation_weight: float = Field(1.0, ge=0, description="RSI-IR: weight of the imitation reward")
     train_variant_offset: int = Field(0, ge=0, description="training episode k uses task variant offset + k")
@@ -573,7 +576,8 @@ class Learner:
         self.rng = np.random.default_rng([seed, 4])
         self.env_steps = 0
         self.episodes = 0
-        self.pretrained = False
+        self.pretrain_done = 0  # pretraining updates made
+        self.pretrained = False  # pretraining over and its policy validated
         self.curve: list[dict[str, float]] = []  # validations: env_steps, normalized_performance mean
         self.training_curve: list[dict[str, float]] = []  # finished training episodes: env_steps, final p-hat
         self.best: dict[str, Any] = {"normalized_performance": -math.inf, "env_steps": None}
@@ -585,7 +589,8 @@ class Learner:
 
     def checkpoint(self) -> bytes:
         state = {"agent": self.agent.state_dict(), "buffer": self.buffer.state_dict(), "rng": self.rng.bit_generator.state,
-                 "env_steps": self.env_steps, "episodes": self.episodes, "pretrained": self.pretrained,
+                 "env_steps": self.env_steps, "episodes": self.episodes, "pretrain_done": self.pretrain_done,
+                 "pretrained": self.pretrained,
                  "curve": self.curve, "training_curve": self.training_curve, "seconds": self.seconds,
                  "best": {"normalized_performance": self.best["normalized_performance"], "env_steps": self.best["env_steps"]},
                  "best_actor": self.best_actor}
@@ -599,7 +604,7 @@ class Learner:
         self.buffer.load_state_dict(state["buffer"])
         self.rng.bit_generator.state = state["rng"]
         self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
-        self.pretrained = bool(state["pretrained"])
+        self.pretrain_done, self.pretrained = int(state["pretrain_done"]), bool(state["pretrained"])
         self.curve, self.training_curve = list(state["curve"]), list(state["training_curve"])
         self.best, self.best_actor, self.seconds = dict(state["best"]), state["best_actor"], float(state["seconds"])
 
@@ -636,9 +641,7 @@ class Learner:
         cfg, agent = self.cfg, self.agent
         started = time.perf_counter() - self.seconds
         if not self.pretrained:
-            for _ in range(cfg.pretrain_updates if self.buffer.size else 0):
-                io_.check_cancelled()
-                self.last_losses = agent.update(self.buffer)
+            self._pretrain(io_, started)
             self.pretrained = True
             self.validate(venv)
         running = self._start(venv, list(range(venv.num_envs)))
@@ -680,6 +683,19 @@ class Learner:
             io_.progress(self.env_steps, cfg.env_steps, "env steps", updates=agent.updates,
                          train_p_hat=float(np.mean(recent)) if recent else 0.0,
                          best_validation=self.best["normalized_performance"], **self.last_losses)
+
+    def _pretrain(self, io_: TrainingIO, started: float) -> None:
+        """The updates on the demonstrations alone (none without any), with progress and checkpoints
+        of their own: no environment step is taken, so the env-step counters would show nothing."""
+        total = self.cfg.pretrain_updates if self.buffer.size else 0
+        while self.pretrain_done < total:
+            io_.check_cancelled()
+            self.last_losses = self.agent.update(self.buffer)
+            self.pretrain_done += 1
+            if self.pretrain_done < total and self.pretrain_done % self.cfg.pretrain_checkpoint_every == 0:
+                self.seconds = time.perf_counter() - started
+                io_.save_checkpoint(self.checkpoint())
+            io_.progress(self.pretrain_done, total, "pretraining updates", updates=self.agent.updates, **self.last_losses)
 
     # -- validation -------------------------------------------------------------------------------
 

@@ -131,11 +131,12 @@ class DMfD(Stage):
             state_dim = 3 * len(venv.spec.key_point_ids) + 3 * c.pickers
             learner = Learner(c, demos, venv.spec.key_point_ids, state_dim, seed, device)
             checkpoint = ctx.load_checkpoint()
-            resumed_at = None
+            resumed_at = resumed_updates = None
             if checkpoint is not None:
                 learner.restore(checkpoint)
-                resumed_at = learner.env_steps
-                ctx.log(f"resumed from a checkpoint at {resumed_at} env steps, {learner.agent.updates} updates")
+                resumed_at, resumed_updates = learner.env_steps, learner.agent.updates
+                ctx.log(f"resumed from a checkpoint at {resumed_at} env steps, {learner.agent.updates} updates "
+                        f"({learner.pretrain_done} of them pretraining)")
             ctx.log(f"{len(demos)} demonstration episodes ({learner.demo_transitions} transitions) pre-fill the buffer")
             learner.train(venv, ctx, sink=_TrainingLog(writer, c, self.seed))
             policy = learner.best_policy()
@@ -143,7 +144,7 @@ class DMfD(Stage):
         policy.save(ctx.output_dir)
 
         metrics = {**learner.summary(final), "task": c.env.task, "pickers": c.pickers, "demos": c.demo_weights,
-                   "resumed_at_env_steps": resumed_at, "device": str(device),
+                   "resumed_at_env_steps": resumed_at, "resumed_at_updates": resumed_updates, "device": str(device),
                    "turned_demo_episodes": len(turned)}
         best = learner.best
         learning_curve(
