@@ -32,8 +32,10 @@ def job_line(job: WorkerJob, now: float) -> str:
     shared = f" (+{job.runs - 1} more run{'s' if job.runs > 2 else ''})" if job.runs > 1 else ""
     if job.total:
         progress = f"{job.done:.0f}/{job.total:.0f} {job.unit} ({100 * job.done / job.total:.0f}%)"
-    else:
+    elif job.unit or job.done:
         progress = f"{job.done:.0f} {job.unit}".strip()
+    else:
+        progress = "no progress reported yet"
     retry = f", attempt {job.attempt}" if job.attempt > 1 else ""
     return f"{job.run_id}{shared} {job.stage}{shard} ({job.kind}{retry}): {progress}, {duration(now - job.started)}"
 

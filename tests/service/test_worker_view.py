@@ -20,6 +20,7 @@ def test_a_job_line_says_where_the_job_reports_how_far_it_got_and_for_how_long()
                         unit="episodes")
     assert job_line(shared_retry, now=1000.0 + 3 * 3600 + 7) == (
         "r-1 (+2 more runs) data[00003] (random_data, attempt 2): 12 episodes, 3:00:07")
+    assert job_line(_job(done=0, total=None, unit=""), now=1001.0) == "r-1 dmfd (dmfd): no progress reported yet, 0:01"
 
 
 def test_the_table_shows_busy_and_idle_workers():
