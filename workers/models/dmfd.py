@@ -695,7 +695,7 @@ class Learner:
             if self.pretrain_done < total and self.pretrain_done % self.cfg.pretrain_checkpoint_every == 0:
                 self.seconds = time.perf_counter() - started
                 io_.save_checkpoint(self.checkpoint())
-            io_.progress(self.pretrain_done, total, "pretraining updates", updates=self.agent.updates, **self.last_losses)
+            io_.progress(self.pretrain_done, total, "pretraining updates", **self.last_losses)
 
     # -- validation -------------------------------------------------------------------------------
 

@@ -135,7 +135,7 @@ class DMfD(Stage):
             if checkpoint is not None:
                 learner.restore(checkpoint)
                 resumed_at, resumed_updates = learner.env_steps, learner.agent.updates
-                ctx.log(f"resumed from a checkpoint at {resumed_at} env steps, {learner.agent.updates} updates "
+                ctx.log(f"resumed from a checkpoint at {resumed_at} env steps, {resumed_updates} updates "
                         f"({learner.pretrain_done} of them pretraining)")
             ctx.log(f"{len(demos)} demonstration episodes ({learner.demo_transitions} transitions) pre-fill the buffer")
             learner.train(venv, ctx, sink=_TrainingLog(writer, c, self.seed))
