@@ -47,8 +47,25 @@ def test_actor_loss_mixes_the_two_terms_with_the_configured_weight():
         out = actor_losses(actor, critic, actor.encoder.convs(images), features, states, actions, cfg)
         assert out["weights"].sum().item() == pytest.approx(1.0, abs=1e-6)
         assert out["loss"].item() == pytest.approx(((1 - w_e) * out["l_a"] + w_e * out["l_e"]).item(), rel=1e-5)
-    sac = small(demos="none", exploration_weight=0.1)
-    assert sac.effective_exploration_weight == 1.0 and sac.demo_weights == {}
+    sac = small(demos="none", exploration_weight=0.1, pretrain_exploration_weight=0.0)
+    assert sac.effective_exploration_weight() == 1.0 and sac.demo_weights == {}
+    assert sac.effective_exploration_weight(pretraining=True) == 1.0
+
+
+def test_pretraining_updates_mix_the_terms_with_their_own_weight_and_later_updates_with_w_e():
+    torch.manual_seed(0)
+    images, states = _batch()
+    actions = torch.rand(4, 6) * 2 - 1
+    cfg = small(exploration_weight=0.1, pretrain_exploration_weight=0.0)
+    actor, critic = Actor(cfg.policy_config()), TwinCritic(cfg, 12, 6).requires_grad_(False)
+    features = critic.encoder(images)
+    for pretraining, w_e in ((True, 0.0), (False, 0.1)):
+        torch.manual_seed(1)
+        out = actor_losses(actor, critic, actor.encoder.convs(images), features, states, actions, cfg,
+                           pretraining=pretraining)
+        assert out["loss"].item() == pytest.approx(((1 - w_e) * out["l_a"] + w_e * out["l_e"]).item(), rel=1e-5)
+    assert out["l_e"].item() != pytest.approx(out["l_a"].item())  # the two mixes differ
+    assert small(exploration_weight=0.3).effective_exploration_weight(pretraining=True) == 0.3  # None: w_E
 
 
 def test_actions_on_a_bound_are_read_just_inside_it_so_their_gradient_stays_bounded():

@@ -109,15 +109,20 @@ def test_a_job_stopped_while_pretraining_goes_on_from_there_and_ends_as_if_never
     """Pretraining (2,000 updates in the ThreeBoxes files) takes minutes and no env step: it shows
     its own progress, and a job that dies in it resumes from its last pretraining checkpoint."""
     cfg = DMfDConfig(**TINY, env_steps=8, pretrain_updates=10, pretrain_checkpoint_every=4, checkpoint_every=100,
-                     validate_every=8, num_envs=2)
+                     validate_every=8, num_envs=2, exploration_weight=0.1, pretrain_exploration_weight=0.0)
     saved: list[bytes] = []
-    progress: list[tuple[float, float | None, str]] = []
+    progress: list[tuple[float, float | None, str, dict]] = []
     ctx = context(cfg, tmp_path / "first", {"demo1p": [demo1p]}, checkpoints=saved)
-    ctx.publish_progress = lambda done, total, unit, metrics: progress.append((done, total, unit))
+    ctx.publish_progress = lambda done, total, unit, metrics: progress.append((done, total, unit, metrics))
     ctx.min_progress_interval_s = 0.0
     first = DMfD(cfg).run(ctx)
-    assert [(d, t) for d, t, u in progress if u == "pretraining updates"] == [(i, 10) for i in range(1, 11)]
-    assert {u for _, _, u in progress[10:]} == {"env steps"}
+    assert [(d, t) for d, t, u, _ in progress if u == "pretraining updates"] == [(i, 10) for i in range(1, 11)]
+    assert {u for _, _, u, _ in progress[10:]} == {"env steps"}
+    # the pretraining updates' actor loss is L_A alone (their w_E 0), the later ones' mix in L_E at 0.1
+    assert all(m["actor_loss"] == pytest.approx(m["l_a"], rel=1e-5) for *_, m in progress[:10])
+    trained = progress[-1][3]
+    assert trained["actor_loss"] == pytest.approx(0.9 * trained["l_a"] + 0.1 * trained["l_e"], rel=1e-5)
+    assert trained["actor_loss"] != pytest.approx(trained["l_a"], rel=1e-3)
     assert len(saved) == 2  # after 4 and 8 of the 10 pretraining updates; none in 8 env steps at checkpoint_every 100
 
     with VectorEnv(BOXES, 1, num_envs=1) as venv:

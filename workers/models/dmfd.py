@@ -140,6 +140,11 @@ class DMfDConfig(StageConfig):
     update_every: int = Field(50, ge=1, description="env steps between blocks of updates")
     updates_per_block: int = Field(50, ge=0, description="updates per block (the reference: 50 every 50 steps)")
     pretrain_updates: int = Field(0, ge=0, description="updates on the pre-filled buffer before the first env step")
+    pretrain_exploration_weight: float | None = Field(
+        None, ge=0, le=1, description="w_E during the pretraining updates; None: exploration_weight. A few "
+                                      "demonstrations' critics overestimate every action they never show, and L_E's "
+                                      "-Q then drives the actor to those actions before exploration can correct "
+                                      "them (docs/results.md, DryCloth): 0 pretrains on L_A alone")
     pretrain_checkpoint_every: int = Field(
         500, ge=1, description="pretraining updates between checkpoints: 2,000 of them take minutes on a CPU, and a "
                                "restarted job goes on from the last one instead of pretraining again")
@@ -212,9 +217,14 @@ class DMfDConfig(StageConfig):
         total = sum(raw.values())
         return {k: w / total for k, w in raw.items()}
 
-    @property
-    def effective_exploration_weight(self) -> float:
-        return 1.0 if self.demos == "none" else self.exploration_weight
+    def effective_exploration_weight(self, pretraining: bool = False) -> float:
+        """w_E of an update: 1 for SAC (no demonstrations to imitate), the pretraining weight before
+        the first env step when there is one."""
+        if self.demos == "none":
+            return 1.0
+        if pretraining and self.pretrain_exploration_weight is not None:
+            return self.pretrain_exploration_weight
+        return self.exploration_weight
 
     def policy_config(self) -> PolicyConfig:
         return PolicyConfig(num_pickers=self.pickers, image_size=self.env.camera.width, task=self.env.task,
@@ -385,7 +395,8 @@ def unchanged(actions: torch.Tensor) -> torch.Tensor:
 
 def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_features: torch.Tensor,
                  states: torch.Tensor, actions: torch.Tensor, cfg: DMfDConfig,
-                 to_image: ActionMap = unchanged, to_world: ActionMap = unchanged) -> dict[str, torch.Tensor]:
+                 to_image: ActionMap = unchanged, to_world: ActionMap = unchanged,
+                 pretraining: bool = False) -> dict[str, torch.Tensor]:
     """L_A (advantage-weighted log-likelihood of the buffer actions), L_E (alpha log pi - Q of a
     reparameterized policy sample) and their mix, from the (detached) conv output of the images.
     The critic's weights must not require grad. The critics judge actions in the world; with
@@ -402,7 +413,7 @@ def actor_losses(actor: Actor, critic: TwinCritic, conv: torch.Tensor, critic_fe
     log_pi_buffer = dist.log_prob(atanh(to_image(actions), cfg.action_edge))
     l_a = -(weights * log_pi_buffer).sum()
     l_e = (cfg.entropy_coef * log_pi_sampled - q_sampled).mean()
-    w_e = cfg.effective_exploration_weight
+    w_e = cfg.effective_exploration_weight(pretraining)
     return {"loss": (1 - w_e) * l_a + w_e * l_e, "l_a": l_a, "l_e": l_e, "weights": weights,
             "log_pi": log_pi_sampled.detach().mean()}
 
@@ -453,7 +464,9 @@ class Agent:
         self.rng = np.random.default_rng(seed + 3)
         self.updates = 0
 
-    def update(self, buffer: ReplayBuffer) -> dict[str, float]:
+    def update(self, buffer: ReplayBuffer, pretraining: bool = False) -> dict[str, float]:
+        """One critic and one actor step on a sampled batch; ``pretraining``: an update before the
+        first env step (its own w_E)."""
         cfg = self.cfg
         batch = buffer.sample(cfg.batch_size, self.rng, self.device, cfg.demo_batch_fraction)
         images, shift = random_shift(batch.images, cfg.image_pad, self.augment_gen)
@@ -476,7 +489,7 @@ class Agent:
         self.critic.requires_grad_(False)
         actor_conv = conv.detach() if cfg.share_conv else self.actor.encoder.convs(images)
         losses = actor_losses(self.actor, self.critic, actor_conv, features.detach(), batch.states, batch.actions, cfg,
-                              to_image, to_world)
+                              to_image, to_world, pretraining)
         self.actor_opt.zero_grad(set_to_none=True)
         losses["loss"].backward()
         self.actor_opt.step()
@@ -690,7 +703,7 @@ class Learner:
         total = self.cfg.pretrain_updates if self.buffer.size else 0
         while self.pretrain_done < total:
             io_.check_cancelled()
-            self.last_losses = self.agent.update(self.buffer)
+            self.last_losses = self.agent.update(self.buffer, pretraining=True)
             self.pretrain_done += 1
             if self.pretrain_done < total and self.pretrain_done % self.cfg.pretrain_checkpoint_every == 0:
                 self.seconds = time.perf_counter() - started
