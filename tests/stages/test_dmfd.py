@@ -141,9 +141,11 @@ def test_a_job_stopped_while_pretraining_goes_on_from_there_and_ends_as_if_never
 
 def test_short_training_on_three_boxes_beats_the_untrained_policy(demo1p, tmp_path):
     """Learning from the demonstrations: validated on the demos' own variants (0..5), where an
-    image policy can imitate them within seconds of CPU."""
+    image policy can imitate them within seconds of CPU. At the default actor_lr: at 3e-3 the
+    actor's image features collapsed on an AVX-512 Xeon and not on an AVX2 EPYC (it then acts the
+    demos' mean action everywhere); at 3e-4 seeds 0..3 scored 0.80 to 0.98 on the Xeon."""
     cfg = DMfDConfig(**{**TINY, "actor": {"hidden": (64, 64)}, "critic_hidden": (64, 64), "batch_size": 32, "critic_encoder": {},
-                        "validation_episodes": 6}, env_steps=24, pretrain_updates=1200, actor_lr=3e-3, critic_lr=1e-3,
+                        "validation_episodes": 6}, env_steps=24, pretrain_updates=600, critic_lr=1e-3,
                      share_conv=False, validate_every=24, validation_variant_offset=0)
     out = tmp_path / "dmfd"
     metrics = DMfD(cfg).run(context(cfg, out, {"demo1p": [demo1p]}))
@@ -153,8 +155,8 @@ def test_short_training_on_three_boxes_beats_the_untrained_policy(demo1p, tmp_pa
         before = float(np.mean(learner.evaluate(venv, untrained)))
     after = metrics["normalized_performance"]["mean"]
     print(f"ThreeBoxes normalized performance: untrained {before:.3f}, trained {after:.3f}")
-    assert after > before + 0.2
-    assert metrics["env_steps"] == 24 and metrics["updates"] == 1200 + 12 and metrics["demo_transitions"] == 90
+    assert after > before + 0.5
+    assert metrics["env_steps"] == 24 and metrics["updates"] == 600 + 12 and metrics["demo_transitions"] == 90
     assert metrics["best_validation"]["normalized_performance"] == pytest.approx(after)
     assert {"policy.pt", "policy.json", "learning_curve.png", "training.mcap", "metrics.json"} <= {p.name for p in out.iterdir()}
     assert ImagePolicy.load(out).act(np.zeros((32, 32, 3), np.uint8)).shape == (6,)
