@@ -1,7 +1,7 @@
 """Seconds to convert one teacher demo at the paper's budgets: the population batched through
 the learned dynamics vs scored one candidate at a time (the reference's loop), side by side.
 
-    python tests/bench/convert_speed.py [--quick] [--repeats 3] [--model-dir DIR] [--resolution 16]
+    python tests/bench/convert_speed.py [--quick] [--repeats N] [--model-dir DIR] [--resolution 16]
 
 For each cloth task, one teacher demo (the scripted 2-picker teacher) is converted for a
 1-picker student by CEM in MPC mode (student horizon 3, planning horizon 2: three plans per
@@ -146,17 +146,21 @@ def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer loop candidates")
+    ap.add_argument("--quick", action="store_true", help="fewer loop candidates, one repeat")
     ap.add_argument("--resolution", type=int, default=16)
     ap.add_argument("--model-dir", type=Path, help="a trained DryCloth dynamics stage's output (default: untrained)")
     ap.add_argument("--loop-candidates", type=int, help="candidates timed one at a time (default 1000, quick 200)")
-    ap.add_argument("--repeats", type=int, default=3,
-                    help="conversions of the demo (the fastest counts), and blocks of the loop's candidates (likewise)")
+    ap.add_argument("--repeats", type=int,
+                    help="conversions of the demo (the fastest counts), and blocks of the loop's candidates (likewise); "
+                         "default 3, quick 1")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     loop_n = args.loop_candidates or (200 if args.quick else 1000)
+    if args.repeats is not None and args.repeats < 1:
+        ap.error(f"--repeats must be at least 1, got {args.repeats}")
+    repeats = args.repeats or (1 if args.quick else 3)
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
@@ -176,15 +180,15 @@ def main() -> None:
         budget, iterations = planner.budget_for(task)
         for name, predictor in predictors.items():
             conversion, model, loop_scoring = time_conversion(predictor, task_cfg, states, variant, planner, loop_n,
-                                                              args.repeats, args.seed)
+                                                              repeats, args.seed)
             loop = loop_scoring + conversion.seconds - model.seconds  # the same executing on both sides
             print(f"{task:>10} {name:>32} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
                   f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
                   f"{loop_scoring / model.seconds:>16.1f}x")
             if task == "dry_cloth" and not name.endswith("+ still"):
                 headline = conversion.seconds  # the last such DryCloth row: its experiment file's model
-    print(f"(batched: the fastest of {args.repeats} conversions; loop: {loop_n} of the search's candidates per planned "
-          f"horizon timed one per call in {args.repeats} blocks, one after each conversion, the fastest block's time per candidate "
+    print(f"(batched: the fastest of {repeats} conversions; loop: {loop_n} of the search's candidates per planned "
+          f"horizon timed one per call in {repeats} blocks, one after each conversion, the fastest block's time per candidate "
           f"scaled to the demo's candidates, plus the same executing)")
     print(f"convert_s_per_demo: {headline:.2f} s")
 
