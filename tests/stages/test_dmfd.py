@@ -142,8 +142,9 @@ def test_a_job_stopped_while_pretraining_goes_on_from_there_and_ends_as_if_never
 def test_short_training_on_three_boxes_beats_the_untrained_policy(demo1p, tmp_path):
     """Learning from the demonstrations: validated on the demos' own variants (0..5), where an
     image policy can imitate them within seconds of CPU. At the default actor_lr: at 3e-3 the
-    actor's image features collapsed on an AVX-512 Xeon and not on an AVX2 EPYC (it then acts the
-    demos' mean action everywhere); at 3e-4 seeds 0..3 scored 0.80 to 0.98 on the Xeon."""
+    actor's image features collapsed on an AVX-512 Xeon and not on an AVX2 EPYC (it then acts one
+    action everywhere, as does a plain regression of the demos' actions at that rate); at 3e-4
+    seeds 0..3 scored 0.80 to 0.98 on the Xeon."""
     cfg = DMfDConfig(**{**TINY, "actor": {"hidden": (64, 64)}, "critic_hidden": (64, 64), "batch_size": 32, "critic_encoder": {},
                         "validation_episodes": 6}, env_steps=24, pretrain_updates=600, critic_lr=1e-3,
                      share_conv=False, validate_every=24, validation_variant_offset=0)
