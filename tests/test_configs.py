@@ -1,14 +1,19 @@
-"""Every experiment file shipped in configs/ validates and plans."""
+"""Every experiment file shipped in configs/ validates and plans, and its worlds compile."""
 
+import os
 from pathlib import Path
 
-import pytest
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-from orchestrator.config import resolve
-from orchestrator.embedded import oversubscribed_stages
-from orchestrator.plan import make_plan
+import mujoco  # noqa: E402
+import pytest  # noqa: E402
 
-import workers.stages.builtin  # noqa: F401
+from orchestrator.config import resolve  # noqa: E402
+from orchestrator.embedded import oversubscribed_stages  # noqa: E402
+from orchestrator.plan import make_plan  # noqa: E402
+
+import workers.stages.builtin  # noqa: E402,F401
+from workers.sim import scene  # noqa: E402
 
 CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").rglob("*.yaml"))
 
@@ -22,6 +27,21 @@ def test_config_validates_and_plans(path):
     for resolved in resolve(str(path)):
         plan = make_plan(resolved.experiment)
         assert plan.nodes and all(len(n.fingerprint) == 16 for n in plan.nodes.values())
+
+
+@pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
+def test_every_world_an_experiment_file_simulates_compiles_in_mujoco(path):
+    """Validation alone let the 80x80 files through while MuJoCo refused their cloth (4 mm
+    particles overlap on a 5 mm grid); each distinct env of the file's stages is built here."""
+    envs = {}
+    for resolved in resolve(str(path)):
+        for name in resolved.experiment.stages:
+            env = getattr(resolved.experiment.stage_config(name), "env", None)
+            if env is not None:
+                envs[env.model_dump_json()] = env
+    for env in envs.values():
+        model = mujoco.MjModel.from_xml_string(getattr(scene, f"{env.task}_xml")(env, 1))
+        assert model.opt.timestep == pytest.approx(env.timestep)
 
 
 def test_a_sweep_whose_stage_pins_more_torch_threads_than_the_cores_share_is_named():

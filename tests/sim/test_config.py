@@ -1,8 +1,9 @@
+import mujoco
 import pytest
 from pydantic import ValidationError
 
 from workers.sim import ClothFoldConfig, DryClothConfig, ThreeBoxesConfig, default_task_config, parse_task_config
-from workers.sim import sensitivity
+from workers.sim import scene, sensitivity
 from workers.sim.config import TASK_NAMES, json_object, measuring_config, override_error
 
 
@@ -53,6 +54,37 @@ def test_a_three_boxes_config_without_any_start_layout_is_refused_where_it_is_wr
     with pytest.raises(ValidationError, match="min_start_goal_distance 0.3 m"):
         default_task_config("three_boxes", min_start_goal_distance=0.3)
     assert default_task_config("three_boxes", min_box_gap=0.03).min_box_gap == 0.03  # tighter, still possible
+
+
+def test_finer_cloths_get_stiffer_edges_a_shorter_step_and_particles_that_fit_the_grid():
+    def world(resolution, **cloth):
+        return default_task_config("dry_cloth", cloth={"resolution": resolution, **cloth})
+
+    for n in (8, 16):  # the grids every result was made on keep the tuned values
+        cfg = world(n)
+        assert (cfg.cloth.edge_timeconst, cfg.timestep, cfg.cloth.particle_radius) == (0.02, 0.01, 0.004)
+    cfg = world(32)
+    assert (cfg.cloth.edge_timeconst, cfg.timestep, cfg.cloth.particle_radius) == pytest.approx((0.01, 0.005, 0.004))
+    cfg = world(80)
+    assert cfg.cloth.edge_timeconst == pytest.approx(0.004) and cfg.timestep == pytest.approx(0.002)
+    assert 2 * cfg.cloth.particle_radius < cfg.cloth.spacing
+    # what is written wins; a softer constant does not lengthen the step
+    assert world(32, stretch_timeconst=0.03).cloth.edge_timeconst == 0.03
+    assert world(16, stretch_timeconst=0.04).timestep == 0.01
+    assert default_task_config("dry_cloth", physics={"timestep": 0.02}).timestep == 0.02
+    assert default_task_config("three_boxes").timestep == 0.01
+    with pytest.raises(ValidationError, match=r"radius 0.004 m makes neighbouring particles overlap: the spacing is 0.00506"):
+        world(80, radius=0.004)
+
+
+def test_the_world_is_built_with_the_derived_step_constant_and_radius():
+    cfg = default_task_config("cloth_fold", cloth={"resolution": 64})
+    m = mujoco.MjModel.from_xml_string(scene.cloth_fold_xml(cfg, 2))  # 4 mm particles would not compile at 64x64
+    flex_edges = m.eq_type == mujoco.mjtEq.mjEQ_FLEX
+    assert m.opt.timestep == pytest.approx(cfg.timestep) == pytest.approx(0.0025)
+    assert m.eq_solref[flex_edges, 0] == pytest.approx([0.005])
+    assert m.flex_radius[0] == pytest.approx(cfg.cloth.particle_radius)
+    assert cfg.cloth.particle_radius < cfg.cloth.base_radius
 
 
 def test_a_measuring_tools_override_merges_with_the_resolution_and_a_bad_one_is_refused_by_name():

@@ -28,7 +28,7 @@ def test_dry_cloth_teacher_hangs_without_passing_through(make_small_env):
     pl, c = env.task.cfg.plank, env.task.cfg.cloth
     axis_z = pl.top - pl.thickness / 2
     dist = np.hypot(p[:, 0] - pl.x, p[:, 2] - axis_z)
-    assert dist.min() > pl.thickness / 2 + c.radius * 0.5  # no particle inside the rail
+    assert dist.min() > pl.thickness / 2 + c.particle_radius * 0.5  # no particle inside the rail
     assert env.task.on_plank(env.physics)
     assert np.mean(p[:, 2] > 0.05) > 0.9  # off the ground: it hangs
 
@@ -49,6 +49,27 @@ def test_cloth_stays_in_one_piece(make_small_env, task):
     assert np.all(np.isfinite(p)) and np.all(np.abs(p[:, :2]) < 1.0) and np.all((p[:, 2] > -1e-3) & (p[:, 2] < 0.7))
     assert max(mean_strain) < 0.1
     assert np.abs(edge_strain(env.physics)).max() < 0.1
+
+
+def test_a_finer_cloth_hangs_in_one_piece_with_its_derived_edges_and_tears_with_the_16x16_ones(make_small_env):
+    """24x24, finer than the grid the physics was tuned on. With the edges' time constant (and
+    step) of 16x16 the edges by the carried corners give way and the cloth falls off the rail."""
+
+    def hang(cloth: dict, physics: dict):
+        env = make_small_env("dry_cloth", num_pickers=2, horizon=1, cloth={"resolution": 24, **cloth}, physics=physics)
+        mean_strain = []
+
+        def watch(ph):
+            mujoco.mj_forward(ph.m, ph.d)
+            mean_strain.append(np.abs(edge_strain(ph)).mean())
+
+        env.task.pick_and_place.on_step = watch
+        return run_episode(env, teacher_policy("dry_cloth"), env.sampler(1), None).final_normalized, max(mean_strain)
+
+    score, strain = hang({}, {})
+    assert score > 0.7 and strain < 0.1, (score, strain)
+    score, strain = hang({"stretch_timeconst": 0.02}, {"timestep": 0.01})
+    assert score < 0.3 and strain > 0.1, (score, strain)
 
 
 def test_three_boxes_one_picker_moves_one_box_per_step(make_small_env):

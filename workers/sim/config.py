@@ -39,7 +39,13 @@ class Bounds(_Frozen):
 class PhysicsConfig(_Frozen):
     """MuJoCo <option>: integrator and solver."""
 
-    timestep: float = Field(0.01, gt=0, description="s; at 0.02 contacts soften (refsafe) and a hung cloth creeps off the rail")
+    timestep: float | None = Field(
+        None,
+        gt=0,
+        description="s; None: base_timestep, or half the cloth's edge time constant where that is smaller (MuJoCo "
+        "softens any time constant under two steps, refsafe). At 0.02 contacts soften and a hung cloth creeps off the rail",
+    )
+    base_timestep: float = Field(0.01, gt=0, description="s, the step when timestep is None and no cloth needs a smaller one")
     integrator: Literal["implicitfast", "implicit", "Euler", "RK4"] = "implicitfast"
     solver: Literal["Newton", "CG", "PGS"] = "Newton"
     iterations: int = Field(30, ge=1, description="constraint solver iterations per step")
@@ -110,8 +116,15 @@ class ClothConfig(_Frozen):
     size: float = Field(0.4, gt=0, description="m, side length")
     mass: float = Field(0.1, gt=0, description="kg, whole cloth")
     friction: float = Field(0.8, ge=0, description="sliding friction against everything")
-    stretch_timeconst: float = Field(
-        0.02, gt=0, description="s, solref time constant of the edge equalities: smaller is stiffer (>= 2 dt)"
+    stretch_timeconst: float | None = Field(
+        None,
+        gt=0,
+        description="s, solref time constant of the edge equalities: smaller is stiffer (>= 2 physics steps); None: "
+        "reference_timeconst up to reference_resolution particles a side, times reference_resolution / n above",
+    )
+    reference_timeconst: float = Field(0.02, gt=0, description="s, the edges' time constant the 16x16 cloth was tuned at")
+    reference_resolution: int = Field(
+        16, ge=2, description="particles a side up to which the edges keep reference_timeconst (see edge_timeconst)"
     )
     stretch_solimp: tuple[float, float, float] = Field(
         (0.99, 0.999, 0.001), description="solimp of the edge equalities; the default (0.9, 0.95) lets a lifted cloth stretch ~50%"
@@ -126,8 +139,54 @@ class ClothConfig(_Frozen):
     inertia_box: float = Field(
         0.005, gt=0, description="m, flexcomp inertiabox: half-side of each particle's equivalent inertia box (the viscous drag's radius)"
     )
-    radius: float = Field(0.004, gt=0, description="m, particle collision radius (half thickness)")
+    radius: float | None = Field(
+        None,
+        gt=0,
+        description="m, particle collision radius (half thickness); None: base_radius, or radius_spacing_fraction of "
+        "the particle spacing where that is smaller",
+    )
+    base_radius: float = Field(0.004, gt=0, description="m, the particles' radius on grids coarse enough for it")
+    radius_spacing_fraction: float = Field(
+        0.45, gt=0, le=0.5, description="of the particle spacing, the radius on finer grids (MuJoCo refuses particles that "
+        "overlap: spacing >= 2 radius; 4 mm overlaps from 51x51 on a 0.4 m cloth)"
+    )
     rgba: RGBA = (0.95, 0.55, 0.2, 1.0)
+
+    @model_validator(mode="after")
+    def _particles_apart(self) -> ClothConfig:
+        if self.radius is not None and 2 * self.radius > self.spacing:
+            raise ValueError(
+                f"radius {self.radius} m makes neighbouring particles overlap: the spacing is {self.spacing:.6g} m "
+                f"(size {self.size} m over {self.resolution} particles a side), and MuJoCo needs it at least twice "
+                f"the radius; leave radius unset ({self.radius_spacing_fraction} of the spacing here) or make it at "
+                f"most {self.spacing / 2:.6g} m")
+        return self
+
+    @property
+    def spacing(self) -> float:
+        """m between neighbouring particles."""
+        return self.size / (self.resolution - 1)
+
+    @property
+    def particle_radius(self) -> float:
+        if self.radius is not None:
+            return self.radius
+        return min(self.base_radius, self.radius_spacing_fraction * self.spacing)
+
+    @property
+    def edge_timeconst(self) -> float:
+        """The edge equalities' time constant, s.
+
+        How far a soft edge gives under a load grows with the load's acceleration of its
+        particles, and each particle weighs mass / n^2: at 0.02 s a 32x32 cloth carried by two
+        corners stretched the edges next to them to 5-7 times their length, tore there and fell
+        (DryCloth's teacher p-hat 0, ClothFold's 0.55). A constant shrinking as 1/n (with the
+        physics step at half of it) keeps the teachers within 0.05-0.1 of their 16x16 scores
+        up to 48x48 (workers/sim/README.md).
+        """
+        if self.stretch_timeconst is not None:
+            return self.stretch_timeconst
+        return self.reference_timeconst * min(1.0, self.reference_resolution / self.resolution)
 
 
 class _TaskBase(_Frozen):
@@ -142,8 +201,27 @@ class _TaskBase(_Frozen):
     ground_friction: float = Field(0.8, ge=0)
     ground_rgba: RGBA = (0.35, 0.4, 0.45, 1.0)
 
+    @property
+    def timestep(self) -> float:
+        """The physics step, s: ``physics.timestep`` when set, else ``physics.base_timestep`` or
+        half the finest time constant a part of the world needs, whichever is smaller."""
+        if self.physics.timestep is not None:
+            return self.physics.timestep
+        finest = self._finest_timeconst()
+        return self.physics.base_timestep if finest is None else min(self.physics.base_timestep, finest / 2.0)
 
-class ClothFoldConfig(_TaskBase):
+    def _finest_timeconst(self) -> float | None:
+        return None
+
+
+class _ClothTaskBase(_TaskBase):
+    cloth: ClothConfig = ClothConfig()
+
+    def _finest_timeconst(self) -> float | None:
+        return self.cloth.edge_timeconst
+
+
+class ClothFoldConfig(_ClothTaskBase):
     """Fold a flat square cloth in half along its centre line (between grid columns).
 
     The cloth's left half (grid columns ix < n/2) should land on the right half; the right half
@@ -152,7 +230,6 @@ class ClothFoldConfig(_TaskBase):
 
     task: Literal["cloth_fold"] = "cloth_fold"
     turnable: ClassVar[bool] = True
-    cloth: ClothConfig = ClothConfig()
     action_bounds: Bounds = Bounds(low=(-0.5, -0.5, 0.0), high=(0.5, 0.5, 0.4))
     rotation_deg: float = Field(45.0, ge=0, description="variants rotate the cloth uniformly in ±this")
     translation: float = Field(0.0, ge=0, description="m, variants shift the cloth uniformly in ±this on x and y")
@@ -199,7 +276,7 @@ class PlankConfig(_Frozen):
     rgba: RGBA = (0.55, 0.35, 0.2, 1.0)
 
 
-class DryClothConfig(_TaskBase):
+class DryClothConfig(_ClothTaskBase):
     """Pick a cloth up from the ground and hang it over a plank, spread along the plank."""
 
     task: Literal["dry_cloth"] = "dry_cloth"

@@ -72,7 +72,7 @@ def _header(cfg, extra_assets: str = "", viscosity: float = 0.0) -> str:
     ph = cfg.physics
     cam = cfg.camera
     return f"""
-  <option timestep="{ph.timestep}" integrator="{ph.integrator}" solver="{ph.solver}"
+  <option timestep="{cfg.timestep:.9g}" integrator="{ph.integrator}" solver="{ph.solver}"
           iterations="{ph.iterations}" ls_iterations="{ph.ls_iterations}" tolerance="{ph.tolerance}"
           cone="{ph.cone}" gravity="{_v(ph.gravity)}" viscosity="{viscosity:.9g}"/>
   <visual>
@@ -120,13 +120,13 @@ def _grasp_equalities(pk: PickerConfig, k: int, initial_target: str) -> str:
 
 def _cloth(c: ClothConfig) -> str:
     n = c.resolution
-    spacing = c.size / (n - 1)
-    z = c.radius + 1e-3
+    spacing = c.spacing
+    z = c.particle_radius + 1e-3
     fr = c.friction
     return f"""
     <flexcomp name="{CLOTH_NAME}" type="grid" dim="2" count="{n} {n} 1" spacing="{spacing:.9g} {spacing:.9g} {spacing:.9g}"
-              pos="0 0 {z:.9g}" mass="{c.mass}" inertiabox="{c.inertia_box}" radius="{c.radius}" rgba="{_v(c.rgba)}">
-      <edge equality="true" damping="{c.edge_damping}" solref="{c.stretch_timeconst} 1" solimp="{_v(c.stretch_solimp)}"/>
+              pos="0 0 {z:.9g}" mass="{c.mass}" inertiabox="{c.inertia_box}" radius="{c.particle_radius}" rgba="{_v(c.rgba)}">
+      <edge equality="true" damping="{c.edge_damping}" solref="{c.edge_timeconst:.9g} 1" solimp="{_v(c.stretch_solimp)}"/>
       <contact selfcollide="none" condim="3" friction="{fr} 0.005 0.0001"/>
     </flexcomp>"""
 

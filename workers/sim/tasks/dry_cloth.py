@@ -30,14 +30,14 @@ class DryCloth(ClothTask):
 
     def hanging_height(self) -> float:
         """A particle above this is off the ground."""
-        return self.cfg.cloth.radius + self.cfg.ground_clearance
+        return self.cfg.cloth.particle_radius + self.cfg.ground_clearance
 
     def on_plank(self, physics: SimPhysics) -> bool:
         """Whether the cloth rests on the plank (a particle within reach of its axis)."""
         pl, c = self.cfg.plank, self.cfg.cloth
         half = pl.thickness / 2 if pl.shape == "capsule" else max(pl.thickness, pl.height) / 2
         axis_z = pl.top - (pl.thickness / 2 if pl.shape == "capsule" else pl.height / 2)
-        reach = half + c.radius + self.cfg.support_tolerance
+        reach = half + c.particle_radius + self.cfg.support_tolerance
         return metrics.touches_rail(physics.particles(), pl.x, axis_z, reach)
 
     def performance_terms(self, physics: SimPhysics) -> tuple[float, float]:
