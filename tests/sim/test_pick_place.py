@@ -1,5 +1,6 @@
 """One action is a whole pick-and-place: grasp within the radius, carry, release, settle."""
 
+import mujoco
 import numpy as np
 
 from workers.sim.physics import edge_strain
@@ -43,6 +44,49 @@ def test_corner_lands_near_the_place_point(make_small_env):
     assert np.linalg.norm(after[corner, :2] - place[:2]) < 0.03
     assert np.abs(edge_strain(env.physics)).max() < 0.1  # settled cloth is not stretched
     assert after[:, 2].min() > -1e-3  # nothing under the ground
+
+
+def test_a_grasp_patch_carries_the_grasped_particles_grid_neighbours_where_they_were(make_small_env):
+    """A 5 cm patch on a 10x10 grid (4.4 cm apart): a corner and its two neighbours keep their
+    offsets from the corner through the carry; one particle held lets them hang."""
+
+    def carry(patch_radius: float) -> tuple[int, float]:
+        env = make_small_env("dry_cloth", pickers={"grasp_patch_radius": patch_radius})
+        env.reset(env.sampler(0))
+        ph = env.physics
+        corner = env.task.corner_ids(ph)[0]
+        rest = ph.cloth_rest
+        near = np.flatnonzero(np.linalg.norm(rest - rest[corner], axis=1) < 0.05)
+        p0 = ph.particles()
+        offsets = p0[near] - p0[corner]
+        drift = []
+
+        def watch(physics):
+            mujoco.mj_forward(physics.m, physics.d)
+            p = physics.particles()
+            drift.append(np.linalg.norm(p[near] - p[corner] - offsets, axis=1).max())
+
+        env.task.pick_and_place.on_step = watch
+        env.step(env.action_space.encode(p0[corner][None], (p0[corner] + [0.0, 0.0, 0.2])[None]))  # straight up
+        assert not ph.d.eq_active[np.r_[ph.grasp_eq_ids, ph.patch_eq_ids.ravel()]].any()  # all let go
+        return len(near), max(drift)
+
+    held, drift = carry(0.05)
+    assert held == 3 and drift < 0.005, drift
+    held, drift = carry(0.0)
+    assert held == 3 and drift > 0.02, drift
+
+
+def test_a_grasp_patch_holds_one_particle_on_grids_coarser_than_it_and_fits_its_equalities(make_small_env):
+    env = make_small_env("dry_cloth", num_pickers=2, cloth={"resolution": 32})  # 1.29 cm apart, patch 1.1 cm
+    assert env.physics.patch_eq_ids.shape == (2, 0)
+    env.reset(env.sampler(0))
+    assert len(env.task.grasp_patch(env.physics, 0)[0]) == 0
+    env = make_small_env("dry_cloth", num_pickers=2, cloth={"resolution": 48})  # 0.85 cm: 4 neighbours inside
+    assert env.physics.patch_eq_ids.shape == (2, 4)
+    env.reset(env.sampler(0))
+    corner, inner = env.task.corner_ids(env.physics)[0], env.task.grid(env.physics)[5, 5]
+    assert len(env.task.grasp_patch(env.physics, corner)[0]) == 2 and len(env.task.grasp_patch(env.physics, inner)[0]) == 4
 
 
 def test_box_lands_near_the_place_point(make_small_env):

@@ -11,9 +11,13 @@ Pick one task config by its ``task`` field (``cloth_fold``, ``dry_cloth``, ``thr
 from __future__ import annotations
 
 import json
+import math
 from typing import Annotated, Any, ClassVar, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+
+#: m; distances on the flat grid within this of a limit count as inside it (rounding)
+GRID_TOLERANCE = 1e-9
 
 Vec3 = tuple[float, float, float]
 RGBA = tuple[float, float, float, float]
@@ -81,6 +85,13 @@ class PickerConfig(_Frozen):
         (0.99, 0.999, 0.001), description="grasp equality solimp; a softer grasp lets the cloth slip out under load"
     )
     grasp_solref: tuple[float, float] = (0.02, 1.0)
+    grasp_patch_radius: float = Field(
+        0.0,
+        ge=0,
+        description="m on the cloth at rest: a picker that grasps a particle also holds the particles that lie within "
+        "this of it on the flat grid, each where it was (a gripper pinches an area; one 5 mm particle of an 80x80 cloth "
+        "carrying half of it tears the edges around it); 0 holds the one particle",
+    )
     marker_radius: float = Field(0.01, gt=0, description="m, the pickers' visual spheres (no collision)")
     marker_rgba: RGBA = (1.0, 1.0, 1.0, 1.0)
     home: Vec3 = Field((0.0, 0.0, 0.5), description="where the pickers wait after a reset")
@@ -167,6 +178,13 @@ class ClothConfig(_Frozen):
         """m between neighbouring particles."""
         return self.size / (self.resolution - 1)
 
+    def grid_offsets_within(self, distance: float) -> int:
+        """How many particles of the flat grid lie within ``distance`` of an inner one, itself
+        included (a grasp patch's most)."""
+        reach = int(distance // self.spacing)
+        return sum(1 for i in range(-reach, reach + 1) for j in range(-reach, reach + 1)
+                   if math.hypot(i, j) * self.spacing <= distance + GRID_TOLERANCE)
+
     @property
     def particle_radius(self) -> float:
         if self.radius is not None:
@@ -181,8 +199,8 @@ class ClothConfig(_Frozen):
         particles, and each particle weighs mass / n^2: at 0.02 s a 32x32 cloth carried by two
         corners stretched the edges next to them to 5-7 times their length, tore there and fell
         (DryCloth's teacher p-hat 0, ClothFold's 0.55). A constant shrinking as 1/n (with the
-        physics step at half of it) keeps the teachers within 0.05-0.1 of their 16x16 scores
-        up to 48x48 (workers/sim/README.md).
+        physics step at half of it) keeps both teachers at 0.85-0.95 up to 80x80, DryCloth's
+        with its grasp patch (workers/sim/README.md).
         """
         if self.stretch_timeconst is not None:
             return self.stretch_timeconst
@@ -310,10 +328,12 @@ class DryClothConfig(_ClothTaskBase):
     )
     far_offset: float = Field(0.04, ge=0, description="m past the plank's far face where scripts place")
     pickers: PickerConfig = Field(
-        PickerConfig(speed=0.6),
+        PickerConfig(speed=0.6, grasp_patch_radius=0.011),
         description="0.6 m/s: faster carries stretch the cloth more than 10 % on average where it snags under "
         "the rail, and leave it swinging so that it slides back off the far side (a 5 cm lift hangs the "
-        "teacher's cloth as well, but random carries then drape it over the rail by chance: random p-hat 0.2)",
+        "teacher's cloth as well, but random carries then drape it over the rail by chance: random p-hat 0.2). "
+        "A 1.1 cm grasp patch: under the particle spacing up to 32x32 (1.29 cm), which grasp one particle; 5 "
+        "particles at 48x48 and 13 at 80x80, whose corners tear under half the hung cloth held by one",
     )
     spread_weight: float = Field(
         0.2, ge=0, le=1, description="performance = (1 - w) * hanging fraction + w * spread along the plank"

@@ -34,9 +34,16 @@ class SimPhysics(dm_mujoco.Physics):
         body = mujoco.mjtObj.mjOBJ_BODY
         self.picker_body_ids = np.array([name(body, scene.picker_body_name(i)) for i in range(self._num_pickers)])
         self.picker_mocap_ids = m.body_mocapid[self.picker_body_ids].copy()
-        self.grasp_eq_ids = np.array(
-            [name(mujoco.mjtObj.mjOBJ_EQUALITY, scene.grasp_equality_name(i)) for i in range(self._num_pickers)]
-        )
+        eq = mujoco.mjtObj.mjOBJ_EQUALITY
+        self.grasp_eq_ids = np.array([name(eq, scene.grasp_equality_name(i)) for i in range(self._num_pickers)])
+        patch_size = 1
+        while name(eq, scene.grasp_equality_name(0, patch_size)) >= 0:
+            patch_size += 1
+        #: (k, patch_size - 1): each picker's equalities for the rest of a grasped patch
+        self.patch_eq_ids = np.array(
+            [[name(eq, scene.grasp_equality_name(i, j)) for j in range(1, patch_size)] for i in range(self._num_pickers)],
+            dtype=int,
+        ).reshape(self._num_pickers, patch_size - 1)
         cloth = name(mujoco.mjtObj.mjOBJ_FLEX, scene.CLOTH_NAME)
         if cloth >= 0:
             adr, num = m.flex_vertadr[cloth], m.flex_vertnum[cloth]
@@ -128,18 +135,31 @@ class SimPhysics(dm_mujoco.Physics):
     def set_picker_positions(self, positions: np.ndarray) -> None:
         self.d.mocap_pos[self.picker_mocap_ids] = positions
 
-    def attach(self, picker: int, body_id: int) -> None:
-        """Activate picker's connect equality onto ``body_id`` (picker origin to body origin)."""
-        eq = self.grasp_eq_ids[picker]
+    def attach(self, picker: int, body_id: int, patch_bodies: np.ndarray | tuple = (),
+               patch_offsets: np.ndarray | tuple = ()) -> None:
+        """Activate picker's connect equality onto ``body_id`` (picker origin to body origin),
+        and one onto each of ``patch_bodies``, held at its offset (m, world axes: the pickers do
+        not turn) from the picker."""
+        eqs = self.patch_eq_ids[picker]
+        if len(patch_bodies) > len(eqs):
+            raise ValueError(f"a patch of {len(patch_bodies) + 1} bodies, but picker {picker} holds at most {len(eqs) + 1}")
+        self._connect(self.grasp_eq_ids[picker], body_id, np.zeros(3))
+        for eq, body, offset in zip(eqs, patch_bodies, patch_offsets):
+            self._connect(eq, int(body), offset)
+
+    def _connect(self, eq: int, body_id: int, offset: np.ndarray) -> None:
         self.m.eq_obj2id[eq] = body_id
-        self.m.eq_data[eq, :6] = 0.0
+        self.m.eq_data[eq, :3] = offset  # on the picker
+        self.m.eq_data[eq, 3:6] = 0.0  # on the body: its origin
         self.d.eq_active[eq] = 1
 
     def release(self, picker: int) -> None:
         self.d.eq_active[self.grasp_eq_ids[picker]] = 0
+        self.d.eq_active[self.patch_eq_ids[picker]] = 0
 
     def release_all(self) -> None:
         self.d.eq_active[self.grasp_eq_ids] = 0
+        self.d.eq_active[self.patch_eq_ids.ravel()] = 0
 
 
 def edge_strain(physics: SimPhysics) -> np.ndarray:

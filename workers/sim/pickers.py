@@ -36,6 +36,10 @@ class Graspables(Protocol):
     def speeds(self, physics: SimPhysics) -> np.ndarray:
         """Every graspable's speed (M,), m/s (for settling)."""
 
+    def grasp_patch(self, physics: SimPhysics, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """What a picker grasping candidate ``index`` holds besides it: body ids (P,) and their
+        offsets from it (P, 3), m."""
+
     def carry_floor(self, starts: np.ndarray, places: np.ndarray) -> np.ndarray:
         """Per picker, the height its carry must clear going from start to place (the top of an
         obstacle its path crosses; 0 for none)."""
@@ -133,7 +137,7 @@ class PickAndPlace:
         physics.set_picker_positions(starts)
         for i, g in enumerate(grasped):
             if g is not None:
-                physics.attach(i, int(bodies[g]))
+                physics.attach(i, int(bodies[g]), *self.graspables.grasp_patch(physics, g))
         mujoco.mj_forward(physics.m, physics.d)
 
         waypoints = carry_waypoints(

@@ -33,8 +33,9 @@ def picker_body_name(i: int) -> str:
     return f"picker{i}"
 
 
-def grasp_equality_name(i: int) -> str:
-    return f"grasp{i}"
+def grasp_equality_name(i: int, patch: int = 0) -> str:
+    """Picker i's grasp equality, or (``patch`` >= 1) one of those holding the rest of its patch."""
+    return f"grasp{i}" if patch == 0 else f"grasp{i}_patch{patch}"
 
 
 def box_body_name(i: int) -> str:
@@ -109,11 +110,14 @@ def home_position(pk: PickerConfig, i: int, k: int) -> np.ndarray:
     return np.asarray(pk.home, dtype=float) + np.array([offset, 0.0, 0.0])
 
 
-def _grasp_equalities(pk: PickerConfig, k: int, initial_target: str) -> str:
+def _grasp_equalities(pk: PickerConfig, k: int, initial_target: str, patch_size: int = 1) -> str:
+    """Per picker one inactive connect equality, and ``patch_size`` - 1 more for the rest of a
+    grasped patch; the pickers retarget them at run time."""
     rows = [
-        f'    <connect name="{grasp_equality_name(i)}" body1="{picker_body_name(i)}" body2="{initial_target}"'
+        f'    <connect name="{grasp_equality_name(i, j)}" body1="{picker_body_name(i)}" body2="{initial_target}"'
         f' anchor="0 0 0" active="false" solimp="{_v(pk.grasp_solimp)}" solref="{_v(pk.grasp_solref)}"/>'
         for i in range(k)
+        for j in range(patch_size)
     ]
     return "\n".join(rows)
 
@@ -140,7 +144,7 @@ def cloth_fold_xml(cfg: ClothFoldConfig, num_pickers: int) -> str:
   <worldbody>{_ground_and_camera(cfg)}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>
-{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0))}
+{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.cloth.grid_offsets_within(cfg.pickers.grasp_patch_radius))}
   </equality>
 </mujoco>"""
 
@@ -162,7 +166,7 @@ def dry_cloth_xml(cfg: DryClothConfig, num_pickers: int) -> str:
   <worldbody>{_ground_and_camera(cfg)}{plank}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>
-{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0))}
+{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.cloth.grid_offsets_within(cfg.pickers.grasp_patch_radius))}
   </equality>
 </mujoco>"""
 

@@ -68,6 +68,10 @@ class PickPlaceTask(control.Task):
     @abstractmethod
     def speeds(self, physics: SimPhysics) -> np.ndarray: ...
 
+    def grasp_patch(self, physics: SimPhysics, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """One body is all a picker holds."""
+        return np.zeros(0, dtype=int), np.zeros((0, 3))
+
     def max_speed(self, physics: SimPhysics) -> float:
         """The fastest graspable's speed, m/s."""
         return float(self.speeds(physics).max())

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from workers.sim.config import GRID_TOLERANCE
 from workers.sim.physics import SimPhysics
 from workers.sim.tasks.base import PickPlaceTask
 from workers.sim.variants import TaskVariant
@@ -59,3 +60,13 @@ class ClothTask(PickPlaceTask):
 
     def speeds(self, physics: SimPhysics) -> np.ndarray:
         return physics.cloth_speeds()
+
+    def grasp_patch(self, physics: SimPhysics, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The particles within the pickers' patch radius of particle ``index`` on the flat
+        grid, by rest position: a folded or crumpled cloth's other layers are never pinched."""
+        radius = self.cfg.pickers.grasp_patch_radius
+        rest = physics.cloth_rest
+        near = np.flatnonzero(np.linalg.norm(rest - rest[index], axis=1) <= radius + GRID_TOLERANCE)
+        near = near[near != index]
+        positions = physics.particles()
+        return physics.cloth_vertex_bodies[near], positions[near] - positions[index]
