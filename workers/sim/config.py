@@ -159,7 +159,7 @@ class ClothConfig(_Frozen):
     base_radius: float = Field(0.004, gt=0, description="m, the particles' radius on grids coarse enough for it")
     radius_spacing_fraction: float = Field(
         0.45, gt=0, le=0.5, description="of the particle spacing, the radius on finer grids (MuJoCo refuses particles that "
-        "overlap: spacing >= 2 radius; 4 mm overlaps from 51x51 on a 0.4 m cloth)"
+        "overlap: spacing >= 2 radius; 4 mm overlaps from 52x52 on a 0.4 m cloth)"
     )
     rgba: RGBA = (0.95, 0.55, 0.2, 1.0)
 
