@@ -3,7 +3,7 @@ import pytest
 from pydantic import ValidationError
 
 from workers.sim import ClothFoldConfig, DryClothConfig, ThreeBoxesConfig, default_task_config, parse_task_config
-from workers.sim import scene, sensitivity
+from workers.sim import measure, scene, sensitivity
 from workers.sim.config import TASK_NAMES, json_object, measuring_config, override_error
 
 
@@ -107,3 +107,12 @@ def test_the_sensitivity_tool_refuses_a_bad_override_before_simulating(capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "--override does not fit cloth_fold's config" in err and "physics.cone" in err
+
+
+def test_the_measuring_tool_refuses_a_policy_it_does_not_know_and_measures_one_it_does(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        measure.main(["--policies", "one_picker"])  # D_demo1p's script is "demo1p"
+    assert exit_info.value.code == 2 and "invalid choice: 'one_picker'" in capsys.readouterr().err
+    measure.main(["--episodes", "1", "--tasks", "three_boxes", "--policies", "teacher", "demo1p"])
+    rows = [line.split(" | ") for line in capsys.readouterr().out.splitlines()[2:]]
+    assert [r[1] for r in rows] == ["teacher", "demo1p"] and all(float(r[2].split(" ± ")[0]) > 0.9 for r in rows)

@@ -11,13 +11,15 @@ import time
 
 import numpy as np
 
-from workers.sim.config import json_object, measuring_config, override_error
+from workers.sim.config import TASK_NAMES, json_object, measuring_config, override_error
 from workers.sim.env import make_env
 from workers.sim.policies import TEACHER_PICKERS, one_picker_policy, random_action, run_episode, teacher_policy
 from workers.sim.variants import VariantSampler
 
 ONE_PICKER_HORIZON = 3
 TEACHER_HORIZON = 1
+#: the datasets' policies: the scripted teacher, the one-picker script (D_demo1p), random actions
+POLICIES = ("teacher", "demo1p", "random")
 
 
 def measure(task: str, which: str, episodes: int, resolution: int, seed: int, overrides: dict) -> dict:
@@ -46,8 +48,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--resolution", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--tasks", nargs="*", default=["cloth_fold", "dry_cloth", "three_boxes"])
-    ap.add_argument("--policies", nargs="*", default=["teacher", "demo1p", "random"])
+    ap.add_argument("--tasks", nargs="*", choices=TASK_NAMES, default=list(TASK_NAMES))
+    # a name outside the choices once measured random actions under it
+    ap.add_argument("--policies", nargs="*", choices=POLICIES, default=list(POLICIES))
     ap.add_argument("--override", type=json_object, default={}, help='JSON merged into every task config, e.g. \'{"pickers": {"speed": 0.5}}\'')
     args = ap.parse_args(argv)
     if error := override_error(args.tasks, args.resolution, args.override):
