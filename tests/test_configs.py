@@ -13,7 +13,7 @@ from orchestrator.embedded import oversubscribed_stages  # noqa: E402
 from orchestrator.plan import make_plan  # noqa: E402
 
 import workers.stages.builtin  # noqa: E402,F401
-from workers.sim import scene  # noqa: E402
+from workers.sim.tasks import TASKS  # noqa: E402
 
 CONFIGS = sorted((Path(__file__).resolve().parents[1] / "configs").rglob("*.yaml"))
 
@@ -40,7 +40,7 @@ def test_every_world_an_experiment_file_simulates_compiles_in_mujoco(path):
             if env is not None:
                 envs[env.model_dump_json()] = env
     for env in envs.values():
-        model = mujoco.MjModel.from_xml_string(getattr(scene, f"{env.task}_xml")(env, 1))
+        model = mujoco.MjModel.from_xml_string(TASKS[env.task](env, 1).build_xml())
         assert model.opt.timestep == pytest.approx(env.timestep)
 
 

@@ -235,6 +235,11 @@ class _TaskBase(_Frozen):
 class _ClothTaskBase(_TaskBase):
     cloth: ClothConfig = ClothConfig()
 
+    @property
+    def grasp_patch_size(self) -> int:
+        """The most particles one picker holds: the grasped one and its patch on the flat grid."""
+        return self.cloth.grid_offsets_within(self.pickers.grasp_patch_radius)
+
     def _finest_timeconst(self) -> float | None:
         return self.cloth.edge_timeconst
 

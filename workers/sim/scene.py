@@ -144,7 +144,7 @@ def cloth_fold_xml(cfg: ClothFoldConfig, num_pickers: int) -> str:
   <worldbody>{_ground_and_camera(cfg)}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>
-{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.cloth.grid_offsets_within(cfg.pickers.grasp_patch_radius))}
+{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.grasp_patch_size)}
   </equality>
 </mujoco>"""
 
@@ -166,7 +166,7 @@ def dry_cloth_xml(cfg: DryClothConfig, num_pickers: int) -> str:
   <worldbody>{_ground_and_camera(cfg)}{plank}{_pickers(cfg.pickers, num_pickers)}{_cloth(cfg.cloth)}
   </worldbody>
   <equality>
-{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.cloth.grid_offsets_within(cfg.pickers.grasp_patch_radius))}
+{_grasp_equalities(cfg.pickers, num_pickers, cloth_vertex_body(0), cfg.grasp_patch_size)}
   </equality>
 </mujoco>"""
 

@@ -64,9 +64,11 @@ class ClothTask(PickPlaceTask):
     def grasp_patch(self, physics: SimPhysics, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The particles within the pickers' patch radius of particle ``index`` on the flat
         grid, by rest position: a folded or crumpled cloth's other layers are never pinched."""
-        radius = self.cfg.pickers.grasp_patch_radius
+        if self.cfg.grasp_patch_size == 1:  # the grid is coarser than the patch: every grasp until now
+            return super().grasp_patch(physics, index)
         rest = physics.cloth_rest
-        near = np.flatnonzero(np.linalg.norm(rest - rest[index], axis=1) <= radius + GRID_TOLERANCE)
+        reach = self.cfg.pickers.grasp_patch_radius + GRID_TOLERANCE
+        near = np.flatnonzero(np.linalg.norm(rest - rest[index], axis=1) <= reach)
         near = near[near != index]
         positions = physics.particles()
         return physics.cloth_vertex_bodies[near], positions[near] - positions[index]
