@@ -9,7 +9,9 @@ picker grasped anything the world is left exactly as it was (no physics step is 
 
 Approach and descent are kinematic: the pickers have no collision geometry and hold nothing yet,
 and the world is at rest after the previous action's settle, so simulating them would only
-spend time. Lift, carry and descent with a load are simulated at the configured picker speed.
+spend time. Lift, carry and descent with a load are simulated, each at its own configured speed (a
+cloth lifted off the ground or carried through the air may go faster than one dragged over a
+rail).
 The grasp is a ``connect`` equality from the picker's mocap body to the grasped body, retargeted
 at run time; the picker snaps onto the grasped body's origin so the constraint starts satisfied.
 """
@@ -147,13 +149,14 @@ class PickAndPlace:
             self.graspables.carry_floor(starts, places),
             self.cfg.lift_stagger,
         )
-        moving = 0
-        for a, b in zip(waypoints[:-2], waypoints[1:-1]):
-            moving += self._move(physics, a, b, held)
+        cfg = self.cfg
+        start, lifted, above, place = waypoints
+        moving = self._move(physics, start, lifted, held, cfg.lift_speed or cfg.speed)
+        moving += self._move(physics, lifted, above, held, cfg.carry_speed or cfg.speed)
         set_down = None
-        if self.cfg.release_on_contact:
+        if cfg.release_on_contact:
             set_down = {i: int(bodies[g]) for i, g in enumerate(grasped) if g is not None}
-        moving += self._move(physics, waypoints[-2], waypoints[-1], held, set_down)
+        moving += self._move(physics, above, place, held, cfg.speed, set_down)
         physics.release_all()
         settle = self._settle(physics)
         mujoco.mj_forward(physics.m, physics.d)
@@ -171,13 +174,14 @@ class PickAndPlace:
                 starts[i] = positions[g]
         return grasped, starts, bodies
 
-    def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray,
+    def _move(self, physics: SimPhysics, a: np.ndarray, b: np.ndarray, held: np.ndarray, speed: float,
               set_down: dict[int, int] | None = None) -> int:
-        """Move every picker from a to b in the same time, set by the longest loaded path. With
+        """Move every picker from a to b in the same time, set by the longest loaded path at
+        ``speed`` (m/s). With
         ``set_down`` (picker -> the body it holds), a picker stops and lets go as soon as its body
         touches anything, and the others go on; the move ends when every one has let go."""
         length = float(np.max(np.linalg.norm((b - a)[held], axis=1)))
-        steps = math.ceil(length / (self.cfg.speed * physics.dt) - 1e-9)
+        steps = math.ceil(length / (speed * physics.dt) - 1e-9)
         smooth = self.cfg.motion_profile == "smooth"
         holding = dict(set_down or {})
         stopped = np.zeros(len(a), dtype=bool)
