@@ -35,6 +35,7 @@ from orchestrator.config import BundleReader, ConfigError, resolve
 from orchestrator.plan import PlanError
 from orchestrator.scheduler import Scheduler
 from orchestrator.store.artifacts import ArtifactStore
+from orchestrator.store.owner import StateOwner
 from orchestrator.store.state import StateDB
 
 log = logging.getLogger("mail.orchestrator")
@@ -72,7 +73,12 @@ class Orchestrator:
             if not self.store.is_local:
                 raise ValueError("a remote artifact root needs an explicit --state-dir for the SQLite state")
             state_dir = str(self.store.local_root() / "state")
-        self.db = StateDB(Path(state_dir) / "orchestrator.sqlite")
+        self.owner = StateOwner(state_dir, settings.listen)
+        try:
+            self.db = StateDB(Path(state_dir) / "orchestrator.sqlite")
+        except BaseException:
+            self.owner.release()
+            raise
         self.scheduler = Scheduler(self.db, self.store, on_event=self._publish_event, on_jobs_available=self._wake)
         self._alive: set[str] = set()
         self._parked: list[_Parked] = []
@@ -119,6 +125,7 @@ class Orchestrator:
             self._session.close()
             self._session = None
         self.db.close()
+        self.owner.release()
 
     def __enter__(self) -> Orchestrator:
         return self.start()

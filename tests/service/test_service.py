@@ -371,6 +371,46 @@ def test_orchestrator_killed_and_restarted_resumes_without_recomputing(tmp_path,
         stop_process(orch)
 
 
+def test_a_second_orchestrator_on_the_same_state_is_refused_and_leaves_the_first_ones_jobs_alone(tmp_path, endpoint):
+    """Two orchestrators on one database would requeue each other's leased jobs at start (their
+    workers are on the other bus) and lease each other's runs. The second is refused by name, at
+    once, by the library and by `mail-lfd serve`; the first's leased job keeps its attempt; once
+    the first stops, or is killed, the state is free again."""
+    import subprocess
+    import sys
+
+    from orchestrator.bus.session import free_tcp_endpoint
+    from orchestrator.service import Orchestrator
+    from orchestrator.store.state import StateError
+
+    artifacts = tmp_path / "artifacts"
+    first = spawn_orchestrator(orchestrator_settings(endpoint, artifacts))
+    bus = Bus(endpoint, artifacts, tmp_path / "logs")
+    try:
+        bus.worker()
+        path = two_stage(tmp_path, seconds_per_item=0.5, items=4, per_shard=4)
+        run_id = wait_for(lambda: _try_submit(bus.client, path), 30, what="the orchestrator to answer").run_ids[0]
+        wait_for(lambda: db_rows(artifacts, "SELECT count(*) FROM jobs WHERE status='leased'")[0][0] == 1, 30,
+                 what="a job leased to the first orchestrator's worker")
+        other = free_tcp_endpoint()
+        with pytest.raises(StateError, match=rf"in use by another orchestrator \(pid {first.pid} on .*listening on {re.escape(endpoint)}\)"):
+            Orchestrator(orchestrator_settings(other, artifacts))
+        served = subprocess.run([sys.executable, "-m", "orchestrator", "serve", "--artifacts", str(artifacts),
+                                 "--listen", other], capture_output=True, text=True, timeout=60)
+        assert served.returncode == 2 and "Traceback" not in served.stderr, served.stderr
+        assert f"in use by another orchestrator (pid {first.pid}" in served.stderr
+        assert bus.client.wait([run_id], timeout_s=60)[run_id].status == "succeeded"
+        assert db_rows(artifacts, "SELECT max(attempts) FROM jobs")[0][0] == 1  # nothing was requeued
+        os.kill(first.pid, signal.SIGKILL)
+        first.join(10)
+        Orchestrator(orchestrator_settings(other, artifacts)).start().stop()  # a crash leaves no lock behind
+        again = Orchestrator(orchestrator_settings(other, artifacts))  # nor does a clean stop
+        again.start().stop()
+    finally:
+        bus.close()
+        stop_process(first)
+
+
 def _try_submit(client: Client, path: str):
     try:
         return client.submit(path)

@@ -51,14 +51,12 @@ def test_cloth_stays_in_one_piece(make_small_env, task):
     assert np.abs(edge_strain(env.physics)).max() < 0.1
 
 
-def test_a_finer_cloth_hangs_in_one_piece_with_its_derived_edges_and_overstretches_with_the_16x16_ones(make_small_env):
+def test_a_finer_cloth_hangs_in_one_piece_with_its_derived_edges_and_tears_with_the_16x16_ones(make_small_env):
     """24x24, finer than the grid the physics was tuned on. With the edges' time constant (and
-    step) of 16x16 the edges by the carried corners give way: the cloth stretches past 10 % on
-    average (and, carried at 0.6 m/s all the way, it tears there and falls off the rail)."""
+    step) of 16x16 the edges by the carried corners give way and the cloth falls off the rail."""
 
-    def hang(cloth: dict, physics: dict, pickers: dict | None = None):
-        env = make_small_env("dry_cloth", num_pickers=2, horizon=1, cloth={"resolution": 24, **cloth}, physics=physics,
-                             **({"pickers": pickers} if pickers else {}))
+    def hang(cloth: dict, physics: dict):
+        env = make_small_env("dry_cloth", num_pickers=2, horizon=1, cloth={"resolution": 24, **cloth}, physics=physics)
         mean_strain = []
 
         def watch(ph):
@@ -70,9 +68,7 @@ def test_a_finer_cloth_hangs_in_one_piece_with_its_derived_edges_and_overstretch
 
     score, strain = hang({}, {})
     assert score > 0.7 and strain < 0.1, (score, strain)
-    _, strain = hang({"stretch_timeconst": 0.02}, {"timestep": 0.01})
-    assert strain > 0.1, strain
-    score, strain = hang({"stretch_timeconst": 0.02}, {"timestep": 0.01}, {"lift_speed": None, "carry_speed": None})
+    score, strain = hang({"stretch_timeconst": 0.02}, {"timestep": 0.01})
     assert score < 0.3 and strain > 0.1, (score, strain)
 
 
