@@ -52,7 +52,12 @@ BEFORE = {
 
 DRAG = {"cloth_fold": 16.0, "dry_cloth": 8.0}
 
-#: Cumulative changes of issue 3 (each row adds one to the one above; the last is the default).
+#: DryCloth's lift and carry over the rail faster than its descent: a third fewer physics steps,
+#: the datasets as good, but a policy trained in that world worse (workers/sim/README.md), so off.
+DRY_FAST_CARRY = {"lift_speed": 2.4, "carry_speed": 1.2}
+
+#: Cumulative changes of issue 3 (each row adds one to the one above, up to the defaults; an
+#: "(off)" row adds to the defaults an option they leave off).
 ABLATION = [
     ("before", BEFORE),
     (
@@ -81,6 +86,7 @@ ABLATION = [
         {"cloth_fold": {"random_place_bounds": BEFORE["cloth_fold"]["random_place_bounds"]}, "dry_cloth": {}},
     ),
     ("+ ClothFold random places near the cloth (= defaults)", {"cloth_fold": {}, "dry_cloth": {}}),
+    ("(off) DryCloth lift 2.4, carry 1.2 m/s", {"cloth_fold": {}, "dry_cloth": {"pickers": DRY_FAST_CARRY}}),
 ]
 
 

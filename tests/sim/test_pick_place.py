@@ -276,9 +276,10 @@ def test_fold_takes_few_physics_steps(make_small_env):
 
 
 def test_lift_carry_and_descent_each_go_at_their_own_speed(make_small_env):
-    """DryCloth's pickers lift and carry over the rail faster than they descend its far side:
-    each step of a segment moves the picker by its speed times the step (up to the rounding to
-    whole steps), and without the two speeds the whole carry goes at ``speed``."""
+    """Each step of a segment moves the picker by that segment's speed times the step (up to the
+    rounding to whole steps); without lift_speed and carry_speed the whole carry goes at
+    ``speed``, as DryCloth's shipped pickers do."""
+    speeds = {"lift": 2.4, "carry": 1.2}
 
     def segment_speeds(pickers: dict) -> dict[str, float]:
         env = make_small_env("dry_cloth", pickers=pickers)
@@ -287,17 +288,16 @@ def test_lift_carry_and_descent_each_go_at_their_own_speed(make_small_env):
         track = [ph.picker_positions()[0]]
         env.task.pick_and_place.on_step = lambda physics: track.append(physics.picker_positions()[0])
         corner = ph.particles()[env.task.corner_ids(ph)[0]]
-        env.step(env.action_space.encode(corner[None], np.array([[0.04, corner[1], 0.15]])))
+        env.step(env.action_space.encode(corner[None], np.array([[0.04, corner[1], 0.15]])))  # over the rail
         moves = np.diff(np.array(track), axis=0)
         up, across, down = moves[:, 2] > 1e-9, np.abs(moves[:, 0]) > 1e-9, moves[:, 2] < -1e-9
-        dt = ph.dt
-        return {name: float(np.linalg.norm(moves[part], axis=1).max() / dt) for name, part in
+        return {name: float(np.linalg.norm(moves[part], axis=1).max() / ph.dt) for name, part in
                 (("lift", up & ~across), ("carry", across & ~up & ~down), ("descent", down & ~across))}
 
-    cfg = default_task_config("dry_cloth").pickers
-    assert cfg.lift_speed > cfg.carry_speed > cfg.speed
+    descent = default_task_config("dry_cloth").pickers.speed
+    assert default_task_config("dry_cloth").pickers.lift_speed is None
+    fast = segment_speeds({"lift_speed": speeds["lift"], "carry_speed": speeds["carry"]})
+    for name, speed in (*speeds.items(), ("descent", descent)):
+        assert 0.8 * speed < fast[name] <= speed * (1 + 1e-9), (name, fast)
     shipped = segment_speeds({})
-    for name, speed in (("lift", cfg.lift_speed), ("carry", cfg.carry_speed), ("descent", cfg.speed)):
-        assert 0.8 * speed < shipped[name] <= speed * (1 + 1e-9), (name, shipped)
-    uniform = segment_speeds({"lift_speed": None, "carry_speed": None})
-    assert all(0.8 * cfg.speed < v <= cfg.speed * (1 + 1e-9) for v in uniform.values()), uniform
+    assert all(0.8 * descent < v <= descent * (1 + 1e-9) for v in shipped.values()), shipped

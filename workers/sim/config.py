@@ -343,13 +343,13 @@ class DryClothConfig(_ClothTaskBase):
     )
     far_offset: float = Field(0.04, ge=0, description="m past the plank's far face where scripts place")
     pickers: PickerConfig = Field(
-        PickerConfig(speed=0.6, lift_speed=2.4, carry_speed=1.2, grasp_patch_radius=0.011),
-        description="0.6 m/s down the far side: faster descents stretch the cloth more than 10 % on average where it "
-        "snags under the rail, and leave it swinging so that it slides back off the far side (teacher p-hat 0.86 "
-        "at 1.2 m/s against 0.93). The lift (2.4 m/s) and the carry over the rail (1.2 m/s) touch the rail not at all, "
-        "and go faster at no cost: 246 -> 159 physics steps a teacher action, p-hat 0.930 -> 0.934 over 20 variants "
-        "(a 5 cm lift hangs the teacher's cloth as well, but random carries then drape it over the rail by chance: "
-        "random p-hat 0.2). "
+        PickerConfig(speed=0.6, grasp_patch_radius=0.011),
+        description="0.6 m/s: faster carries stretch the cloth more than 10 % on average where it snags under "
+        "the rail, and leave it swinging so that it slides back off the far side (a 5 cm lift hangs the "
+        "teacher's cloth as well, but random carries then drape it over the rail by chance: random p-hat 0.2). "
+        "lift_speed 2.4 and carry_speed 1.2 (the descent at 0.6) take a teacher action from 246 to 159 physics "
+        "steps and hang the teacher's cloth as well, but the policy trained in that world scores 0.73 against "
+        "0.82 over the same dmfd seeds (workers/sim/README.md), so the whole carry goes at 0.6. "
         "A 1.1 cm grasp patch: under the particle spacing up to 32x32 (1.29 cm), which grasp one particle; 5 "
         "particles at 48x48 and 13 at 80x80, whose corners tear under half the hung cloth held by one",
     )
