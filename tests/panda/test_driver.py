@@ -36,6 +36,7 @@ class EchoDriver:
         ]
         self._q = list(HOME)
         self._seq = 0
+        self._closed = False
 
     def state(self, cmd: JointCommand | None = None) -> JointState:
         self._seq += 1
@@ -43,7 +44,8 @@ class EchoDriver:
                           command_source=cmd.source if cmd else None, command_seq=cmd.seq if cmd else None)
 
     def announce(self) -> None:
-        self._pub.put(self.state().encode())
+        with self._lock:  # the command callback puts on the same publisher from zenoh's thread
+            self._pub.put(self.state().encode())
 
     def announce_to(self, ex: PandaExecutor, attempts: int = 50) -> None:
         """Publish the state until the executor has it: a put before zenoh has matched the
@@ -60,6 +62,8 @@ class EchoDriver:
     def _on_command(self, sample) -> None:
         cmd = JointCommand.decode(sample.payload.to_bytes())
         with self._lock:
+            if self._closed:
+                return
             self.received.append(cmd)
             if len(self.received) <= self.answer:
                 self._q = list(cmd.positions)
@@ -69,9 +73,14 @@ class EchoDriver:
         self.gripper_commands += 1  # never answered
 
     def close(self) -> None:
+        """A callback may still be running on zenoh's thread after its subscriber is undeclared:
+        the publisher goes under the callbacks' lock (undeclaring it while a callback puts on it
+        raised "Already borrowed")."""
         for s in self._subs:
             s.undeclare()
-        self._pub.undeclare()
+        with self._lock:
+            self._closed = True
+            self._pub.undeclare()
 
 
 def _executor_cfg(**link) -> ExecutorConfig:
