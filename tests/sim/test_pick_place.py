@@ -294,8 +294,9 @@ def test_lift_carry_and_descent_each_go_at_their_own_speed(make_small_env):
         return {name: float(np.linalg.norm(moves[part], axis=1).max() / ph.dt) for name, part in
                 (("lift", up & ~across), ("carry", across & ~up & ~down), ("descent", down & ~across))}
 
-    descent = default_task_config("dry_cloth").pickers.speed
-    assert default_task_config("dry_cloth").pickers.lift_speed is None
+    shipped_pickers = default_task_config("dry_cloth").pickers
+    descent = shipped_pickers.speed
+    assert shipped_pickers.lift_speed is None
     fast = segment_speeds({"lift_speed": speeds["lift"], "carry_speed": speeds["carry"]})
     for name, speed in (*speeds.items(), ("descent", descent)):
         assert 0.8 * speed < fast[name] <= speed * (1 + 1e-9), (name, fast)
