@@ -276,13 +276,12 @@ class Worker:
 
         def publish(done: float, total: float | None, unit: str, metrics: dict[str, float]) -> None:
             running.done, running.total, running.unit = done, total, unit
-            # intermediate updates may be dropped under congestion; the final one may not
-            final = total is not None and done >= total
-            congestion = zenoh.CongestionControl.BLOCK if final else zenoh.CongestionControl.DROP
             ts = time.time()  # one update, whichever run it reaches
             for run_id, stage in watch.targets:
                 msg = Progress(run_id=run_id, stage=stage, shard=shard_label, worker_id=self.worker_id,
                                job_id=watch.job_id, done=done, total=total, unit=unit, metrics=metrics, ts=ts)
+                # intermediate updates may be dropped under congestion; the final one may not
+                congestion = zenoh.CongestionControl.BLOCK if msg.final else zenoh.CongestionControl.DROP
                 self._session.put(self.keys.progress(run_id, stage, shard_label), msg.encode(), congestion_control=congestion)
 
         return publish

@@ -223,6 +223,11 @@ class Progress(Message):
     metrics: dict[str, float] = {}
     ts: float = Field(default_factory=time.time)
 
+    @property
+    def final(self) -> bool:
+        """The job's last update (a stage's first one, sent before it knows its total, is not)."""
+        return self.total is not None and self.done >= self.total
+
 
 class LogLine(Message):
     run_id: str

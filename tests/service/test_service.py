@@ -249,7 +249,8 @@ def test_a_shared_jobs_progress_reaches_every_live_run_and_the_job_goes_on_when_
     assert db_rows(bus.artifacts, "SELECT attempt, status FROM attempts") == [(1, "succeeded")]
     # one job behind both runs' updates; once the first run ended, its last ones went to the second only
     assert len(job_ids) == 1 and None not in job_ids
-    assert any(p.done >= p.total for p in under_second) and not any(p.done >= p.total for p in under_first)
+    # (the stage's opening update, total unknown, may reach the first run's subscriber late: it is not final)
+    assert any(p.final for p in under_second) and not any(p.final for p in under_first)
 
 
 def test_the_workers_on_the_bus_say_what_they_run_and_how_far_it_got(tmp_path, orchestrator, bus, capsys):
