@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from orchestrator.bus.messages import is_final
 from workers.stages.base import Shard, StageConfig
 
 log = logging.getLogger("mail.stage")
@@ -54,7 +55,7 @@ class StageContext:
         """Report progress (rate-limited, the final one always sent) and honour cancellation."""
         self.check_cancelled()
         now = time.monotonic()
-        final = total is not None and done >= total
+        final = is_final(done, total)
         self._last = (done, total, unit)
         if force or final or now - self._last_progress >= self.min_progress_interval_s:
             self._last_progress = now

@@ -210,6 +210,12 @@ class RunEvent(Message):
     cached: bool = False
 
 
+def is_final(done: float, total: float | None) -> bool:
+    """Whether a progress update is the job's last (a stage's first one, sent before it knows
+    its total, is not): the one update a worker never lets congestion drop."""
+    return total is not None and done >= total
+
+
 class Progress(Message):
     run_id: str
     stage: str
@@ -225,8 +231,7 @@ class Progress(Message):
 
     @property
     def final(self) -> bool:
-        """The job's last update (a stage's first one, sent before it knows its total, is not)."""
-        return self.total is not None and self.done >= self.total
+        return is_final(self.done, self.total)
 
 
 class LogLine(Message):

@@ -8,6 +8,8 @@ import json
 import os
 import re
 import signal
+import subprocess
+import sys
 import textwrap
 import threading
 import time
@@ -18,9 +20,11 @@ from rich.console import Console
 
 from orchestrator.bus.keys import Keys
 from orchestrator.bus.messages import Ack, LeaseReply, LeaseRequest, LogLine, Progress, SubmitReply, WorkerInfo
-from orchestrator.bus.session import open_session
+from orchestrator.bus.session import free_tcp_endpoint, open_session
 from orchestrator.cli import main
 from orchestrator.client import Client
+from orchestrator.service import Orchestrator
+from orchestrator.store.state import StateError
 from orchestrator.worker_view import watch_workers
 from workers.runtime import Worker, WorkerSettings
 from workers.stages import registry
@@ -377,13 +381,6 @@ def test_a_second_orchestrator_on_the_same_state_is_refused_and_leaves_the_first
     workers are on the other bus) and lease each other's runs. The second is refused by name, at
     once, by the library and by `mail-lfd serve`; the first's leased job keeps its attempt; once
     the first stops, or is killed, the state is free again."""
-    import subprocess
-    import sys
-
-    from orchestrator.bus.session import free_tcp_endpoint
-    from orchestrator.service import Orchestrator
-    from orchestrator.store.state import StateError
-
     artifacts = tmp_path / "artifacts"
     first = spawn_orchestrator(orchestrator_settings(endpoint, artifacts))
     bus = Bus(endpoint, artifacts, tmp_path / "logs")
@@ -420,8 +417,6 @@ def _try_submit(client: Client, path: str):
 
 
 def test_cli_submit_status_cancel_against_a_served_orchestrator(tmp_path, orchestrator, bus, capsys):
-    from orchestrator.cli import main
-
     path = two_stage(tmp_path)
     assert main(["submit", path, "stages.count.items=6", "--connect", bus.endpoint]) == 0
     run_id = capsys.readouterr().out.strip()
