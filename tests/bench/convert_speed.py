@@ -24,6 +24,10 @@ and where that model is told the grasp rule, the same with ``still_without_grasp
 steps that hold nothing skip the head); or with a trained one from ``--model-dir`` (a dynamics
 stage's output, for the DryCloth rows).
 
+Then the last DryCloth row's model scores the demo again with the per-particle head's
+matmuls on oneDNN (the default on the CPU) and on torch's default kernel, alternated: what the
+kernel buys.
+
 The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched, the experiment file's model).
 """
 
@@ -45,6 +49,7 @@ import torch  # noqa: E402
 import workers.stages.builtin  # noqa: E402,F401  (registers the stage kinds the experiment files name)
 from orchestrator.config.resolve import load  # noqa: E402
 from tests.bench.dynamics_speedup import default_predictor  # noqa: E402
+from workers.models import dynamics  # noqa: E402
 from workers.models.predictor import DynamicsPredictor, pick_device  # noqa: E402
 from workers.planning.convert import PlannerConfig, convert_demo  # noqa: E402
 from workers.planning.costs import step_weights  # noqa: E402
@@ -144,6 +149,24 @@ def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, 
     return conversion, model, sum(n * per_candidate[h] for h, n in model.candidates.items())
 
 
+def matmul_kernels(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, variant, planner: PlannerConfig,
+                   repeats: int, seed: int) -> dict[str, float]:
+    """Scoring seconds of the demo's conversion with the per-particle head's matmuls on oneDNN
+    (`workers.models.dynamics.ONEDNN_MIN_ROWS`, the default) and on torch's default kernel, the
+    two alternated so both see the same minutes; the fastest of ``repeats`` each."""
+    settings = {"oneDNN": dynamics.ONEDNN_MIN_ROWS, "torch default": sys.maxsize}
+    best = dict.fromkeys(settings, float("inf"))
+    with make_env(task_cfg, 1, seed=seed) as env:
+        for _ in range(repeats):
+            for name, rows in settings.items():
+                dynamics.ONEDNN_MIN_ROWS = rows
+                model = TimedModel(LearnedModel(predictor))
+                convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
+                best[name] = min(best[name], model.seconds)
+    dynamics.ONEDNN_MIN_ROWS = settings["oneDNN"]
+    return best
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer loop candidates, one repeat")
@@ -186,11 +209,17 @@ def main() -> None:
                   f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
                   f"{loop_scoring / model.seconds:>16.1f}x")
             if task == "dry_cloth" and not name.endswith("+ still"):
-                headline = conversion.seconds  # the last such DryCloth row: its experiment file's model
+                # the last such DryCloth row: its experiment file's model
+                headline = conversion.seconds, name, (predictor, task_cfg, states, variant, planner)
     print(f"(batched: the fastest of {repeats} conversions; loop: {loop_n} of the search's candidates per planned "
           f"horizon timed one per call in {repeats} blocks, one after each conversion, the fastest block's time per candidate "
           f"scaled to the demo's candidates, plus the same executing)")
-    print(f"convert_s_per_demo: {headline:.2f} s")
+    seconds, headline_model, conversion_inputs = headline
+    kernels = matmul_kernels(*conversion_inputs, repeats, args.seed)
+    print(f"DryCloth, {headline_model}, scoring s/demo with the per-particle head's matmuls on "
+          + ", ".join(f"{name} {t:.2f}" for name, t in kernels.items())
+          + f" ({kernels['torch default'] / kernels['oneDNN']:.2f}x; conversions alternated, the fastest of {repeats} each)")
+    print(f"convert_s_per_demo: {seconds:.2f} s")
 
 
 if __name__ == "__main__":

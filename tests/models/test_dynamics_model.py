@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import typing
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 import torch
 
 from tests.models.conftest import BOXES, random_batch, small_config
+from workers.models import dynamics
 from workers.models.dynamics import Architecture, DynamicsModel, Head, Loss, displacement_loss, load_model, save_model
 
 VARIANTS = [(a, h) for a in typing.get_args(Architecture) for h in typing.get_args(Head)]
@@ -203,6 +205,31 @@ def test_save_and_load_give_identical_predictions(tmp_path):
         torch.testing.assert_close(loaded.rollout(particles[:, 0], actions), model.rollout(particles[:, 0], actions),
                                    rtol=0, atol=0)
     assert set(torch.load(tmp_path / "model.pt", weights_only=True)) == set(model.state_dict())
+
+
+@pytest.mark.skipif(dynamics._onednn_linear is None, reason="this torch has no oneDNN linear")
+def test_a_big_batch_takes_onednns_kernel_and_predicts_what_torchs_default_one_does(monkeypatch):
+    """Above ``ONEDNN_MIN_ROWS`` candidate-particles the head's matmuls go through oneDNN (counted
+    here), with autograd on through torch's own ops; the predictions agree either way."""
+    torch.manual_seed(0)
+    cfg = small_config(num_particles=256, head_hidden=32, head_layers=3)
+    model = DynamicsModel(cfg).eval()
+    particles, actions = random_batch(cfg, batch=2 * dynamics.ONEDNN_MIN_ROWS // 256, steps=2)
+    calls = []
+    onednn = dynamics._onednn_linear
+    monkeypatch.setattr(dynamics, "_onednn_linear", lambda *a: calls.append(a[0].shape) or onednn(*a))
+    with torch.inference_mode():
+        fast = model.rollout(particles[:, 0], actions, model.encode(particles[:1, 0]))
+    assert calls and all(rows >= dynamics.ONEDNN_MIN_ROWS for rows, _ in calls)
+    with torch.inference_mode():
+        monkeypatch.setattr(dynamics, "ONEDNN_MIN_ROWS", sys.maxsize)
+        default = model.rollout(particles[:, 0], actions, model.encode(particles[:1, 0]))
+    torch.testing.assert_close(fast, default, rtol=1e-5, atol=1e-6)
+
+    monkeypatch.setattr(dynamics, "ONEDNN_MIN_ROWS", 1)
+    calls.clear()
+    delta, _ = model(particles[:, :-1], actions)
+    assert not calls and delta.requires_grad
 
 
 def test_predictions_do_not_depend_on_where_the_cloth_lies():

@@ -47,6 +47,18 @@ _DISTANCE_EPS = 1e-8
 #: head's last layer, 65,536 rows x 32 inputs: 6 outputs 2.35 ms median, 16 outputs 1.09 ms).
 MATMUL_ALIGN = 16
 
+#: Rows from which the per-particle head's matmuls run on oneDNN's kernel instead of torch's
+#: default one (MKL's sgemm) on the CPU. For its tall, narrow products oneDNN is 2-2.5x faster
+#: and gives the same sums to the bit (65,536 rows x 32 inputs, 32 outputs: 1.05 against 2.53 ms
+#: on one core of an AMD EPYC; 16 outputs 0.51 against 1.10 ms), while on a few hundred rows its
+#: fixed cost per call loses (256 rows: 17 against 10 us). Only without autograd: the fused call
+#: has no backward.
+ONEDNN_MIN_ROWS = 4096
+#: oneDNN's linear with a fused activation (the kernel torch's inductor uses on the CPU); None in
+#: a torch built without it.
+_onednn_linear = (torch.ops.mkldnn._linear_pointwise
+                  if torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise") else None)
+
 WEIGHTS_FILE = "model.pt"
 CONFIG_FILE = "model.json"
 
@@ -102,14 +114,28 @@ class ModelConfig(BaseModel):
         return self.action_dim + (self.num_pickers if self.grasp_radius is not None else 0)
 
 
+def particle_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None = None,
+                    leaky_slope: float | None = None) -> torch.Tensor:
+    """``F.linear(x, weight, bias)``, then a leaky ReLU of ``leaky_slope`` when one is given: on
+    a big enough CPU batch outside autograd, one oneDNN call (``ONEDNN_MIN_ROWS``) with the
+    activation fused into it; otherwise the two torch ops. ``weight`` should be contiguous (a
+    strided view changes oneDNN's sums in the last bit)."""
+    rows = x.numel() // max(1, x.shape[-1])
+    if (_onednn_linear is not None and rows >= ONEDNN_MIN_ROWS and x.device.type == "cpu"
+            and x.dtype == torch.float32 and not torch.is_grad_enabled()):
+        activation, scalars = ("none", []) if leaky_slope is None else ("leaky_relu", [leaky_slope])
+        y = _onednn_linear(x.reshape(rows, x.shape[-1]), weight, bias, activation, scalars, "")
+        return y.reshape(*x.shape[:-1], weight.shape[0])
+    y = F.linear(x, weight, bias)
+    return y if leaky_slope is None else F.leaky_relu_(y, leaky_slope)
+
+
 def aligned_linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
     """``layer(x)``, its matmul padded with zero rows to ``MATMUL_ALIGN`` outputs (the extra
     outputs are dropped: a view, so the caller copies what it keeps anyway)."""
     pad = -layer.out_features % MATMUL_ALIGN
-    if not pad:
-        return layer(x)
     bias = None if layer.bias is None else F.pad(layer.bias, (0, pad))
-    return F.linear(x, F.pad(layer.weight, (0, 0, 0, pad)), bias)[..., :layer.out_features]
+    return particle_linear(x, F.pad(layer.weight, (0, 0, 0, pad)), bias)[..., :layer.out_features]
 
 
 def _conv_length(length: int, kernel: int, stride: int, padding: int) -> int:
@@ -193,13 +219,14 @@ class ParticleHead(nn.Module):
         # bias rides on the per-candidate context instead of being copied into x first.
         w = self.particle_in.weight
         if rel.shape[:-1] == grasp.shape[:-1]:
-            x = F.linear(torch.cat([rel, grasp], dim=-1), w)
+            x = particle_linear(torch.cat([rel, grasp], dim=-1), w)
         else:  # one state shared by the whole population (leading dim 1): its product is made once
-            x = F.linear(grasp, w[:, 3:]).add_(F.linear(rel, w[:, :3]))
+            x = particle_linear(grasp, w[:, 3:].contiguous()).add_(F.linear(rel, w[:, :3]))
         x.add_((self.context_in(context) + self.particle_in.bias).unsqueeze(-2))
         *hidden, last = self.body
-        for layer in hidden:
-            x = layer(x)
+        x = hidden[0](x)  # the first layer's activation, after the context is added
+        for linear, activation in zip(hidden[1::2], hidden[2::2], strict=True):
+            x = particle_linear(x, linear.weight, linear.bias, activation.negative_slope)
         out = aligned_linear(x, last)
         # Contiguous copies first: torch's tanh and sigmoid on a strided slice of the (padded)
         # output run about 10x slower than on a dense tensor (they were a quarter of a CEM plan).
