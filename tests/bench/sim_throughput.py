@@ -8,7 +8,9 @@ action): ClothFold and DryCloth at 16x16, 24x24 and 32x32 with the scripted teac
 1 action an episode) and the random-action policy (1 picker, 3 actions an episode), ThreeBoxes
 with its teacher (3 pickers) and random actions. A case's actions/s is its actions over its wall
 time (resets and policies included); p-hat is the mean normalized performance of its episodes,
-printed next to the speed so that speed and quality are read together. Steps/action counts
+printed next to the speed so that speed and quality are read together. Each case first runs one
+untimed episode (another variant): a fresh environment's first episode costs up to twice a later
+one (its first physics steps and render), which a data-generation worker pays once per shard. Steps/action counts
 physics steps (carry + settle), ms/step is wall time over physics steps.
 
 The full run also measures the defaults the tasks had before issue 3's tuning ("before":
@@ -101,8 +103,9 @@ def run_case(
     teacher = policy == "teacher"
     cfg = default_task_config(task, horizon=1 if teacher else horizon, **extra)
     env = make_env(cfg, TEACHER_PICKERS[task] if teacher else 1, seed=0)
-    rng = np.random.default_rng(0)
     act = teacher_policy(task) if teacher else random_action
+    run_episode(env, act, env.sampler(episodes), rng=np.random.default_rng(1))  # untimed: a fresh env's first costs more
+    rng = np.random.default_rng(0)
     scores, actions, steps = [], 0, 0
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(episodes):
