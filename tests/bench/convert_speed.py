@@ -156,14 +156,16 @@ def matmul_kernels(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, v
     two alternated so both see the same minutes; the fastest of ``repeats`` each."""
     settings = {"oneDNN": dynamics.ONEDNN_MIN_ROWS, "torch default": sys.maxsize}
     best = dict.fromkeys(settings, float("inf"))
-    with make_env(task_cfg, 1, seed=seed) as env:
-        for _ in range(repeats):
-            for name, rows in settings.items():
-                dynamics.ONEDNN_MIN_ROWS = rows
-                model = TimedModel(LearnedModel(predictor))
-                convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
-                best[name] = min(best[name], model.seconds)
-    dynamics.ONEDNN_MIN_ROWS = settings["oneDNN"]
+    try:
+        with make_env(task_cfg, 1, seed=seed) as env:
+            for _ in range(repeats):
+                for name, rows in settings.items():
+                    dynamics.ONEDNN_MIN_ROWS = rows
+                    model = TimedModel(LearnedModel(predictor))
+                    convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
+                    best[name] = min(best[name], model.seconds)
+    finally:
+        dynamics.ONEDNN_MIN_ROWS = settings["oneDNN"]
     return best
 
 

@@ -10,8 +10,8 @@ with its teacher (3 pickers) and random actions. A case's actions/s is its actio
 time (resets and policies included); p-hat is the mean normalized performance of its episodes,
 printed next to the speed so that speed and quality are read together. Each case first runs one
 untimed episode (another variant): a fresh environment's first episode costs up to twice a later
-one (its first physics steps and render), which a data-generation worker pays once per shard. Steps/action counts
-physics steps (carry + settle), ms/step is wall time over physics steps.
+one (its first physics steps and render), which a data-generation worker pays once per shard.
+Steps/action counts physics steps (carry + settle), ms/step is wall time over physics steps.
 
 The full run also measures the defaults the tasks had before issue 3's tuning ("before":
 0.3 m/s pickers, no cloth drag, settle until every particle is slower than 0.02 m/s checked

@@ -45,6 +45,8 @@ _DISTANCE_EPS = 1e-8
 #: A linear layer's output width is padded to a multiple of this for its matmul: MKL's sgemm
 #: with a narrow output is about twice as slow as with 16 columns on an AVX2 CPU (the carry
 #: head's last layer, 65,536 rows x 32 inputs: 6 outputs 2.35 ms median, 16 outputs 1.09 ms).
+#: oneDNN's kernel (below) is as fast either way, but keeps the padding: unpadded, its sums
+#: differ from the padded matmul's in the last bit.
 MATMUL_ALIGN = 16
 
 #: Rows from which the per-particle head's matmuls run on oneDNN's kernel instead of torch's
@@ -120,7 +122,7 @@ def particle_linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | 
     a big enough CPU batch outside autograd, one oneDNN call (``ONEDNN_MIN_ROWS``) with the
     activation fused into it; otherwise the two torch ops. ``weight`` should be contiguous (a
     strided view changes oneDNN's sums in the last bit)."""
-    rows = x.numel() // max(1, x.shape[-1])
+    rows = x.numel() // x.shape[-1]
     if (_onednn_linear is not None and rows >= ONEDNN_MIN_ROWS and x.device.type == "cpu"
             and x.dtype == torch.float32 and not torch.is_grad_enabled()):
         activation, scalars = ("none", []) if leaky_slope is None else ("leaky_relu", [leaky_slope])
