@@ -57,8 +57,8 @@ class ActorConfig(_Frozen):
     hidden: tuple[int, ...] = Field(
         (256, 256), min_length=1,
         description="actor MLP widths; the paper uses (1024, 1024), 256 keeps an update on 2 CPU cores fast enough "
-                    "for an environment step every few hundred ms (and on DryCloth 1024 for actor and critics scored "
-                    "no better: docs/results.md)")
+                    "for an environment step every few hundred ms (and 1024 for actor and critics scored no better on "
+                    "DryCloth or ClothFold: docs/results.md)")
     log_std_min: float = Field(-6.0, description="the learned log std is clamped to [log_std_min, log_std_max]")
     log_std_max: float = Field(0.0)
     init_log_std: float = Field(-1.0, description="starting log std (exploration noise before any update)")
