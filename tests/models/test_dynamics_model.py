@@ -221,8 +221,8 @@ def test_a_big_batch_takes_onednns_kernel_and_predicts_what_torchs_default_one_d
     with torch.inference_mode():
         fast = model.rollout(particles[:, 0], actions, model.encode(particles[:1, 0]))
     assert calls and all(rows >= dynamics.ONEDNN_MIN_ROWS for rows, _ in calls)
+    monkeypatch.setattr(dynamics, "ONEDNN_MIN_ROWS", sys.maxsize)
     with torch.inference_mode():
-        monkeypatch.setattr(dynamics, "ONEDNN_MIN_ROWS", sys.maxsize)
         default = model.rollout(particles[:, 0], actions, model.encode(particles[:1, 0]))
     torch.testing.assert_close(fast, default, rtol=1e-5, atol=1e-6)
 

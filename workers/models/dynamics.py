@@ -136,6 +136,8 @@ def aligned_linear(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
     """``layer(x)``, its matmul padded with zero rows to ``MATMUL_ALIGN`` outputs (the extra
     outputs are dropped: a view, so the caller copies what it keeps anyway)."""
     pad = -layer.out_features % MATMUL_ALIGN
+    if not pad:
+        return particle_linear(x, layer.weight, layer.bias)
     bias = None if layer.bias is None else F.pad(layer.bias, (0, pad))
     return particle_linear(x, F.pad(layer.weight, (0, 0, 0, pad)), bias)[..., :layer.out_features]
 
