@@ -17,16 +17,23 @@ the whole demo, and of the scoring alone. This machine's speed swings by half wi
 so both sides count their fastest of ``--repeats``: the demo is converted that many times, and
 after each conversion a block of the loop's candidates is timed, so each side's fastest comes
 from the same stretch of the run.
-Each task is converted with two untrained models (the weights do not change the cost): the
-paper's (the dynamics stage's defaults: the 1D-CNN + LSTM) and the one its experiment file
-trains (``configs/<task>.yaml``'s ``stages.dynamics``: DryCloth's has no CNN), when they differ,
-and where that model is told the grasp rule, the same with ``still_without_grasp`` ("+ still":
-steps that hold nothing skip the head); or with a trained one from ``--model-dir`` (a dynamics
-stage's output, for the DryCloth rows).
+Each task is converted with untrained models (the weights do not change the cost): the paper's
+architecture as the reference builds it (the 1D-CNN + LSTM with its dense Linear -> LayerNorm ->
+tanh head over all 3N outputs, the grasp rule learnt), the dynamics stage's defaults (the same
+1D-CNN + LSTM with the per-particle carry head, told the grasp rule), and the one the task's
+experiment file trains (``configs/<task>.yaml``'s ``stages.dynamics``: DryCloth's has no CNN),
+when it differs from the defaults, and where that model is told the grasp rule, the same with
+``still_without_grasp`` ("+ still": steps that hold nothing skip the head); or with a trained one
+from ``--model-dir`` (a dynamics stage's output, for the DryCloth rows). The per-demo speed-up
+cannot pass (loop + executing) / executing however fast the scoring (the "cap" column), and the
+heads differ in what a candidate costs: the dense head one 32 x 3N product, the carry head a
+small MLP per particle. The last column is the scoring time a demo 20 times faster than the loop
+would leave (issue 5's goal), next to the scoring's measured time.
 
 Then the last DryCloth row's model scores the demo again with the per-particle head's
 matmuls on oneDNN (the default on the CPU) and on torch's default kernel, alternated: what the
-kernel buys.
+kernel buys; and once more with each of those oneDNN matmuls timed: what they alone cost, to set
+against the scoring seconds a demo 20 times faster than the loop would leave.
 
 The last line is exactly `convert_s_per_demo: X s` (DryCloth, batched, the experiment file's model).
 """
@@ -36,6 +43,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -60,15 +68,18 @@ from workers.stages.dynamics import DynamicsConfig  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
 
+#: Issue 5's goal for the per-demo speed-up; each row prints the scoring seconds it leaves.
+GOAL_SPEEDUP = 20.0
+
 
 def models(task: str) -> dict[str, dict]:
-    """The `DynamicsConfig` keys of each model to time: the paper's (the defaults) and the task's
-    experiment file's, when its model differs."""
+    """The `DynamicsConfig` keys of each model to time: the reference's architecture, the stage's
+    defaults, and the task's experiment file's, when its model differs from the defaults."""
     configured = load(REPO / "configs" / f"{task}.yaml").stages["dynamics"]
     model_fields = set(DynamicsConfig.model_fields) - {"env"} - DynamicsConfig.execution_only
     keys = {k: v for k, v in configured.model_dump(include=model_fields).items()
             if v != DynamicsConfig.model_fields[k].get_default(call_default_factory=True)}
-    out = {"paper": {}}
+    out = {"paper's (dense head)": {"head": "dense", "grasp_input": False}, "stage defaults": {}}
     if keys:
         out[f"configs/{task}.yaml"] = keys
     if configured.grasp_input and not configured.still_without_grasp:
@@ -169,6 +180,33 @@ def matmul_kernels(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, v
     return best
 
 
+def head_matmul_seconds(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, variant, planner: PlannerConfig,
+                        seed: int) -> tuple[float, float, float]:
+    """One conversion of the demo with every oneDNN matmul of the per-particle head timed: its
+    scoring seconds, the matmuls' seconds per scoring thread (summed over the threads the batches
+    run on, divided by their number), and the GFLOPS each thread's matmuls ran at."""
+    kernel, lock = dynamics._onednn_linear, threading.Lock()
+    total = {"seconds": 0.0, "macs": 0}
+
+    def timed(x, weight, *rest):
+        t0 = time.perf_counter()
+        y = kernel(x, weight, *rest)
+        with lock:
+            total["seconds"] += time.perf_counter() - t0
+            total["macs"] += x.shape[0] * weight.numel()
+        return y
+
+    dynamics._onednn_linear = timed
+    try:
+        with make_env(task_cfg, 1, seed=seed) as env:
+            model = TimedModel(LearnedModel(predictor))
+            convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
+    finally:
+        dynamics._onednn_linear = kernel
+    threads = predictor.threads or torch.get_num_threads()
+    return model.seconds, total["seconds"] / threads, 2 * total["macs"] / total["seconds"] / 1e9
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer loop candidates, one repeat")
@@ -191,7 +229,8 @@ def main() -> None:
     print(f"cloth {args.resolution}x{args.resolution}, 1-picker student, CEM MPC (3 plans of horizon <= 2), "
           f"torch threads {torch.get_num_threads()}")
     print(f"{'task':>10} {'model':>32} {'budget':>13} {'evaluations':>12} {'batched s/demo':>15} "
-          f"{'of it scoring':>14} {'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17}")
+          f"{'of it scoring':>14} {'loop s/demo':>12} {'speed-up':>9} {'scoring speed-up':>17} {'cap':>6} "
+          f"{f'scoring for {GOAL_SPEEDUP:.0f}x':>16}")
     headline = None
     for task in ("dry_cloth", "cloth_fold"):
         task_cfg = default_task_config(task, cloth={"resolution": args.resolution}, camera={"render": False})
@@ -206,21 +245,30 @@ def main() -> None:
         for name, predictor in predictors.items():
             conversion, model, loop_scoring = time_conversion(predictor, task_cfg, states, variant, planner, loop_n,
                                                               repeats, args.seed)
-            loop = loop_scoring + conversion.seconds - model.seconds  # the same executing on both sides
+            executing = conversion.seconds - model.seconds  # the same on both sides
+            loop = loop_scoring + executing
             print(f"{task:>10} {name:>32} {f'{budget}/{iterations} it':>13} {conversion.evaluations:>12} "
                   f"{conversion.seconds:>15.2f} {model.seconds:>14.2f} {loop:>12.1f} {loop / conversion.seconds:>8.1f}x "
-                  f"{loop_scoring / model.seconds:>16.1f}x")
+                  f"{loop_scoring / model.seconds:>16.1f}x {loop / executing:>5.0f}x "
+                  f"{loop / GOAL_SPEEDUP - executing:>15.2f}s")
             if task == "dry_cloth" and not name.endswith("+ still"):
                 # the last such DryCloth row: its experiment file's model
                 headline = conversion.seconds, name, (predictor, task_cfg, states, variant, planner)
     print(f"(batched: the fastest of {repeats} conversions; loop: {loop_n} of the search's candidates per planned "
           f"horizon timed one per call in {repeats} blocks, one after each conversion, the fastest block's time per candidate "
-          f"scaled to the demo's candidates, plus the same executing)")
+          f"scaled to the demo's candidates, plus the same executing; cap: loop / executing, the per-demo speed-up "
+          f"with scoring that took no time; scoring for {GOAL_SPEEDUP:.0f}x: the scoring seconds a demo "
+          f"{GOAL_SPEEDUP:.0f} times faster than the loop leaves, the executing being what it is)")
     seconds, headline_model, conversion_inputs = headline
     kernels = matmul_kernels(*conversion_inputs, repeats, args.seed)
     print(f"DryCloth, {headline_model}, scoring s/demo with the per-particle head's matmuls on "
           + ", ".join(f"{name} {t:.2f}" for name, t in kernels.items())
           + f" ({kernels['torch default'] / kernels['oneDNN']:.2f}x; conversions alternated, the fastest of {repeats} each)")
+    if dynamics._onednn_linear is not None:
+        scoring, matmuls, gflops = head_matmul_seconds(*conversion_inputs, args.seed)
+        print(f"DryCloth, {headline_model}: of {scoring:.2f} s of scoring, the per-particle head's oneDNN matmuls alone "
+              f"took {matmuls:.2f} s a thread (at {gflops:.0f} GFLOPS a thread); compare the scoring seconds "
+              f"{GOAL_SPEEDUP:.0f}x leaves, above")
     print(f"convert_s_per_demo: {seconds:.2f} s")
 
 
