@@ -23,7 +23,10 @@ The machine is shared: the load average is printed with the results; compare row
 The last line is exactly `cloth16_actions_per_s: X /s`: 1 / the mean CPU seconds per action over
 the four 16x16 cloth cases (ClothFold and DryCloth, teacher and random, equally weighted): actions
 per second on one core, which other processes on a shared machine do not lower (the wall-clock
-figure is printed above it).
+figure is printed above it). A line before it says how many physics steps a 16x16 DryCloth
+action could take, at this run's CPU time per step and with ClothFold's cases as measured, for
+that figure to reach issue 3's goal of 10, next to the steps it takes: DryCloth's carry over the
+rail is what the goal turns on.
 """
 
 from __future__ import annotations
@@ -165,9 +168,25 @@ def print_rows(title: str, rows: list[dict]) -> None:
     print()
 
 
+#: Issue 3's goal for `cloth16_actions_per_s`.
+GOAL_ACTIONS_PER_S = 10.0
+
+
 def cloth16_rate(rows: list[dict], clock: str = "cpu") -> float:
     per_action = [r[clock] / r["actions"] for r in rows if r["res"] == 16 and r["task"] != "three_boxes"]
     return 1.0 / float(np.mean(per_action))
+
+
+def dry_steps_for_goal(rows: list[dict], goal: float = GOAL_ACTIONS_PER_S) -> tuple[float, float]:
+    """Physics steps a 16x16 DryCloth action could take for the four cases' rate to reach ``goal``,
+    ClothFold's cases and DryCloth's CPU seconds per step as this run measured them; and the steps
+    it takes (both DryCloth cases' mean)."""
+    cloth16 = [r for r in rows if r["res"] == 16 and r["task"] != "three_boxes"]
+    fold = sum(r["cpu"] / r["actions"] for r in cloth16 if r["task"] == "cloth_fold")
+    dry = [r for r in cloth16 if r["task"] == "dry_cloth"]
+    seconds_per_step = float(np.mean([r["cpu"] / (r["actions"] * r["steps"]) for r in dry]))
+    left = len(cloth16) / goal - fold  # CPU seconds per action the DryCloth cases may take between them
+    return left / len(dry) / seconds_per_step, float(np.mean([r["steps"] for r in dry]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -235,6 +254,9 @@ def main(argv: list[str] | None = None) -> int:
         f"ClothFold 16x16 teacher: {fold['aps_cpu']:.2f} actions per CPU-second ({fold['aps']:.2f}/s wall) at normalized performance {fold['phat']:.3f} "
         f"(min {fold['phat_min']:.3f}, {fold['episodes']} variants)"
     )
+    allowed, taken = dry_steps_for_goal(rows)
+    print(f"{GOAL_ACTIONS_PER_S:.0f} cloth actions per CPU-second at 16x16 would leave a DryCloth action {allowed:.0f} physics "
+          f"steps at this run's CPU time per step (ClothFold's cases as measured); it takes {taken:.0f}")
     print(f"cloth 16x16, wall clock: {cloth16_rate(rows, 'wall'):.2f} actions/s")
     print(f"total wall {time.perf_counter() - t_start:.1f} s")
     print(f"cloth16_actions_per_s: {cloth16_rate(rows):.2f} /s")
