@@ -125,6 +125,12 @@ class TimedModel:
         return pool[rng.choice(len(pool), size=min(count, len(pool)), replace=False)]
 
 
+def convert_timed(predictor: DynamicsPredictor, env, states: np.ndarray, variant, planner: PlannerConfig, seed: int):
+    """One batched conversion of the demo: its result and the timed model that scored it."""
+    model = TimedModel(LearnedModel(predictor))
+    return convert_demo(states, variant, env, model, planner, np.random.default_rng(seed)), model
+
+
 def loop_seconds_per_candidate(predictor: DynamicsPredictor, states: np.ndarray, candidates: np.ndarray) -> float:
     """The reference's loop: one candidate sequence (H, 6k) per model call, from the start state;
     seconds per candidate over ``candidates`` (N, H, 6k) (after one warm-up call)."""
@@ -150,8 +156,8 @@ def time_conversion(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, 
     runs, per_candidate = [], {}
     with make_env(task_cfg, 1, seed=seed) as env:
         for repeat in range(repeats):  # each conversion, then a block of the loop: the same minutes
-            model = TimedModel(LearnedModel(predictor))
-            runs.append((convert_demo(states, variant, env, model, planner, np.random.default_rng(seed)), model))
+            runs.append(convert_timed(predictor, env, states, variant, planner, seed))
+            model = runs[-1][1]
             rng = np.random.default_rng(seed + repeat)
             for h in model.scored:
                 block = loop_seconds_per_candidate(predictor, states, model.sample(h, loop_n // repeats, rng))
@@ -172,9 +178,7 @@ def matmul_kernels(predictor: DynamicsPredictor, task_cfg, states: np.ndarray, v
             for _ in range(repeats):
                 for name, rows in settings.items():
                     dynamics.ONEDNN_MIN_ROWS = rows
-                    model = TimedModel(LearnedModel(predictor))
-                    convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
-                    best[name] = min(best[name], model.seconds)
+                    best[name] = min(best[name], convert_timed(predictor, env, states, variant, planner, seed)[1].seconds)
     finally:
         dynamics.ONEDNN_MIN_ROWS = settings["oneDNN"]
     return best
@@ -199,8 +203,7 @@ def head_matmul_seconds(predictor: DynamicsPredictor, task_cfg, states: np.ndarr
     dynamics._onednn_linear = timed
     try:
         with make_env(task_cfg, 1, seed=seed) as env:
-            model = TimedModel(LearnedModel(predictor))
-            convert_demo(states, variant, env, model, planner, np.random.default_rng(seed))
+            _, model = convert_timed(predictor, env, states, variant, planner, seed)
     finally:
         dynamics._onednn_linear = kernel
     threads = predictor.threads or torch.get_num_threads()
