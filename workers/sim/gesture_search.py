@@ -46,6 +46,8 @@ MAX_HEIGHT = 0.14
 #: The first search distribution's standard deviation, in the normalized box [-1, 1].
 INIT_STD = 0.4
 ELITE_FRACTION = 0.2
+#: The experiment files' teacher demos: seed 0's first 20 variants, where D_demo1p and D_student are measured.
+DEMO_VARIANTS = 20
 
 
 def bounds(resolution: int) -> tuple[np.ndarray, np.ndarray]:
@@ -191,21 +193,21 @@ def main(argv: list[str] | None = None) -> None:
     cfg = default_task_config("cloth_fold", horizon=STEPS, cloth={"resolution": args.resolution},
                               camera={"render": False})
     search_variants = _variants(cfg, 0, args.offset, args.variants)
-    demos = _variants(cfg, 0, 0, 20)
+    demos = _variants(cfg, 0, 0, DEMO_VARIANTS)
     held_out = [v for s in held["seeds"].default
                 for v in _variants(cfg, s, held["variant_offset"].default, held["episodes_per_seed"].default)]
     gestures = {"the shipped one-picker script": shipped_script(cfg)}
+    if args.gesture is not None:
+        given = args.gesture
+        if given.shape != (STEPS, len(PARAMS)):
+            ap.error(f"--gesture must be {STEPS} steps of {len(PARAMS)} numbers ({', '.join(PARAMS)}), "
+                     f"got shape {given.shape}")
+        low, high = bounds(args.resolution)
+        if np.any(given < low) or np.any(given > high):
+            ap.error(f"--gesture lies outside the search's bounds: low {low[0].tolist()}, high {high[0].tolist()}")
+        gestures["the given gesture"] = given
     with GestureSearch(cfg, args.workers) as search:
-        if args.gesture is not None:
-            given = args.gesture
-            if given.shape != (STEPS, len(PARAMS)):
-                ap.error(f"--gesture must be {STEPS} steps of {len(PARAMS)} numbers ({', '.join(PARAMS)}), "
-                         f"got shape {given.shape}")
-            low, high = bounds(args.resolution)
-            if np.any(given < low) or np.any(given > high):
-                ap.error(f"--gesture lies outside the search's bounds: low {low[0].tolist()}, high {high[0].tolist()}")
-            gestures["the given gesture"] = given
-        else:
+        if args.gesture is None:
             best, score = search.search(search_variants, args.population, args.iterations, args.seed,
                                         lambda i, top: print(f"iteration {i}/{args.iterations}: best p-hat {top:.3f}",
                                                              flush=True))
@@ -213,7 +215,7 @@ def main(argv: list[str] | None = None) -> None:
             print("  " + json.dumps(np.round(best, 4).tolist()))
             gestures["the best gesture"] = best
         for name, params in gestures.items():
-            for where, variants in (("the demos' 20 variants (seed 0, 0-19)", demos),
+            for where, variants in ((f"the demos' {DEMO_VARIANTS} variants (seed 0, from 0)", demos),
                                     (f"{len(held_out)} held-out variants (the evaluate stage's)", held_out)):
                 s = search.per_variant(params, variants)
                 print(f"{name}, {where}: {s.mean():.3f} ± {s.std():.3f}")
