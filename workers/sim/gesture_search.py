@@ -88,8 +88,8 @@ class Gesture:
         p = env.physics.particles()
         n = grid.shape[0]
         if env.step_count == 0:
-            self._axes = tuple(_horizontal_unit(p[grid[:, -1]].mean(0) - p[grid[:, 0]].mean(0),
-                                                p[grid[-1, :]].mean(0) - p[grid[0, :]].mean(0)))
+            self._axes = (_horizontal_unit(p[grid[:, -1]].mean(0) - p[grid[:, 0]].mean(0)),
+                          _horizontal_unit(p[grid[-1, :]].mean(0) - p[grid[0, :]].mean(0)))
         along_axis, across_axis = self._axes
         row, depth, along, across, height = self.params[min(env.step_count, STEPS - 1)]
         pick = _grid_point(p, grid, depth, row)
@@ -99,10 +99,9 @@ class Gesture:
         return env.action_space.encode(pick[None], place[None])
 
 
-def _horizontal_unit(*vectors: np.ndarray):
-    for v in vectors:
-        v = np.array([v[0], v[1], 0.0])
-        yield v / np.linalg.norm(v)
+def _horizontal_unit(v: np.ndarray) -> np.ndarray:
+    flat = np.array([v[0], v[1], 0.0])
+    return flat / np.linalg.norm(flat)
 
 
 _worker_env: PickPlaceEnv | None = None
