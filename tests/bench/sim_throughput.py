@@ -172,16 +172,20 @@ def print_rows(title: str, rows: list[dict]) -> None:
 GOAL_ACTIONS_PER_S = 10.0
 
 
+def cloth16_cases(rows: list[dict]) -> list[dict]:
+    """The 16x16 cloth cases the headline averages over."""
+    return [r for r in rows if r["res"] == 16 and r["task"] != "three_boxes"]
+
+
 def cloth16_rate(rows: list[dict], clock: str = "cpu") -> float:
-    per_action = [r[clock] / r["actions"] for r in rows if r["res"] == 16 and r["task"] != "three_boxes"]
-    return 1.0 / float(np.mean(per_action))
+    return 1.0 / float(np.mean([r[clock] / r["actions"] for r in cloth16_cases(rows)]))
 
 
 def dry_steps_for_goal(rows: list[dict], goal: float = GOAL_ACTIONS_PER_S) -> tuple[float, float]:
     """Physics steps a 16x16 DryCloth action could take for the four cases' rate to reach ``goal``,
     ClothFold's cases and DryCloth's CPU seconds per step as this run measured them; and the steps
     it takes (both DryCloth cases' mean)."""
-    cloth16 = [r for r in rows if r["res"] == 16 and r["task"] != "three_boxes"]
+    cloth16 = cloth16_cases(rows)
     fold = sum(r["cpu"] / r["actions"] for r in cloth16 if r["task"] == "cloth_fold")
     dry = [r for r in cloth16 if r["task"] == "dry_cloth"]
     seconds_per_step = float(np.mean([r["cpu"] / (r["actions"] * r["steps"]) for r in dry]))

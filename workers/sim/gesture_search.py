@@ -34,6 +34,7 @@ from workers.planning.optimizers import CEMConfig, optimize
 from workers.sim.config import ClothFoldConfig, default_task_config
 from workers.sim.env import PickPlaceEnv, make_env
 from workers.sim.policies import run_episode
+from workers.sim.policies.one_picker import cloth_fold_rows
 from workers.sim.variants import TaskVariant, VariantSampler
 
 STEPS = 3
@@ -59,9 +60,8 @@ def bounds(resolution: int) -> tuple[np.ndarray, np.ndarray]:
 
 def shipped_script(cfg: ClothFoldConfig) -> np.ndarray:
     """The one-picker script's gesture as parameters (STEPS, 5)."""
-    n = cfg.cloth.resolution
     height = cfg.place_height + cfg.one_picker_place_raise
-    return np.array([[row, 0.0, 0.0, 0.0, height] for row in (n // 2, 0, n - 1)])
+    return np.array([[row, 0.0, 0.0, 0.0, height] for row in cloth_fold_rows(cfg.cloth.resolution)])
 
 
 def _grid_point(positions: np.ndarray, grid: np.ndarray, depth: float, row: float) -> np.ndarray:
@@ -165,10 +165,6 @@ class GestureSearch:
         return gestures(plan.actions), -plan.cost
 
 
-def _variants(cfg: ClothFoldConfig, seed: int, start: int, count: int) -> list[TaskVariant]:
-    return VariantSampler(cfg, seed).sample(count, start)
-
-
 def gesture(text: str) -> np.ndarray:
     """A command line's gesture (an argparse ``type``: its ValueError becomes a usage error)."""
     return np.asarray(json.loads(text), dtype=float)
@@ -191,10 +187,10 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     cfg = default_task_config("cloth_fold", horizon=STEPS, cloth={"resolution": args.resolution},
                               camera={"render": False})
-    search_variants = _variants(cfg, 0, args.offset, args.variants)
-    demos = _variants(cfg, 0, 0, DEMO_VARIANTS)
-    held_out = [v for s in held["seeds"].default
-                for v in _variants(cfg, s, held["variant_offset"].default, held["episodes_per_seed"].default)]
+    search_variants = VariantSampler(cfg, 0).sample(args.variants, args.offset)
+    demos = VariantSampler(cfg, 0).sample(DEMO_VARIANTS)
+    per_seed, offset = held["episodes_per_seed"].default, held["variant_offset"].default
+    held_out = [v for s in held["seeds"].default for v in VariantSampler(cfg, s).sample(per_seed, offset)]
     gestures = {"the shipped one-picker script": shipped_script(cfg)}
     if args.gesture is not None:
         given = args.gesture

@@ -20,12 +20,17 @@ from workers.sim.policies.geometry import fold_targets, hang_points, plank_far_e
 from workers.sim.policies.teachers import three_boxes_teacher
 
 
+def cloth_fold_rows(resolution: int) -> tuple[int, ...]:
+    """The moving half's edge rows the ClothFold script picks, one per step: the middle, then
+    each corner."""
+    return resolution // 2, 0, resolution - 1
+
+
 def cloth_fold_one_picker(env: PickPlaceEnv, rng: np.random.Generator | None = None) -> np.ndarray:
     require_pickers(env, 1, "the ClothFold one-picker demo")
     cfg = env.task.cfg
-    n = cfg.cloth.resolution
-    rows = {0: n // 2, 1: 0, 2: n - 1}
-    if env.step_count not in rows:
+    rows = cloth_fold_rows(cfg.cloth.resolution)
+    if env.step_count >= len(rows):
         return noop_action(env)
     picks, places = fold_targets(env, [rows[env.step_count]])
     return env.action_space.encode(picks, places + np.array([0.0, 0.0, cfg.one_picker_place_raise]))
